@@ -1,0 +1,5 @@
+import sys
+
+from edgs.cli import main
+
+sys.exit(main())

@@ -1,0 +1,80 @@
+"""The Scene: cameras with images, the train/test split, optional sparse points."""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from edgs.scene.cameras import Camera, Normalization, SceneError
+
+
+@dataclass
+class Scene:
+    """A loaded scene, in the world frame of its source unless `normalized()` was called.
+
+    Attributes:
+        cameras: all cameras (train and test), sorted by image name, already at the
+            chosen data factor and undistorted (distortion_model == "none").
+        train_ids, test_ids: indices into `cameras`.
+        points: (P, 3) float64 sparse points (SfM) or None.
+        point_colors: (P, 3) uint8 colours of those points or None.
+        format: "colmap" | "blender" | "transforms" | "llff" | "generated".
+        root: the folder the scene was read from.
+        background: (3,) RGB in [0, 1] that RGBA images are composited onto.
+        normalization: the similarity that maps this scene's world frame to the
+            normalised frame (camera centres around the origin, radius 1).
+        image_loader: callable(camera) -> float32 (H, W, 3) image in [0, 1] at the
+            camera's size; results are cached by the Scene.
+    """
+
+    cameras: list[Camera]
+    train_ids: list[int]
+    test_ids: list[int]
+    points: np.ndarray | None = None
+    point_colors: np.ndarray | None = None
+    format: str = ""
+    root: Path = Path(".")
+    background: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    normalization: Normalization = field(default_factory=Normalization)
+    image_loader: Callable[[Camera], np.ndarray] | None = None
+    _cache: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def train_cameras(self) -> list[Camera]:
+        return [self.cameras[i] for i in self.train_ids]
+
+    @property
+    def test_cameras(self) -> list[Camera]:
+        return [self.cameras[i] for i in self.test_ids]
+
+    def image(self, index: int) -> np.ndarray:
+        """Image of camera `index` as float32 (H, W, 3) in [0, 1], decoded once and cached."""
+        if index not in self._cache:
+            if self.image_loader is None:
+                raise SceneError(f"{self.root}: scene has no images")
+            cam = self.cameras[index]
+            img = self.image_loader(cam)
+            if img.shape[:2] != (cam.height, cam.width):
+                raise SceneError(
+                    f"{cam.image_path}: image is {img.shape[1]}x{img.shape[0]}, camera expects {cam.width}x{cam.height}"
+                )
+            self._cache[index] = np.ascontiguousarray(img, dtype=np.float32)
+        return self._cache[index]
+
+    def normalized(self) -> "Scene":
+        """This scene expressed in its normalised frame (shares the image cache)."""
+        norm = self.normalization
+        cams = [norm.apply_camera(c) for c in self.cameras]
+        pts = None if self.points is None else norm.apply_points(self.points)
+        out = dataclasses.replace(self, cameras=cams, points=pts, normalization=Normalization())
+        out._cache = self._cache
+        return out
+
+    @property
+    def extent(self) -> float:
+        """Scene extent as 3DGS defines it: 1.1 x max distance of train cameras from their mean."""
+        centers = np.stack([c.center for c in self.train_cameras])
+        return 1.1 * float(np.linalg.norm(centers - centers.mean(0), axis=1).max())
