@@ -151,3 +151,26 @@ class Normalization:
         w2c[:3, :3] = R.T
         w2c[:3, 3] = -R.T @ cam_to_world[:3, 3]
         return dataclasses.replace(camera, world_to_camera=w2c)
+
+    def apply_gaussians(self, gaussians):
+        """Gaussians from the world frame into the normalised frame (means and log-scales only)."""
+        return _transform_gaussians(gaussians, -self.center * self.scale, self.scale)
+
+    def invert_gaussians(self, gaussians):
+        """Gaussians from the normalised frame back to the world frame (for export)."""
+        return _transform_gaussians(gaussians, self.center, 1.0 / self.scale)
+
+
+def _transform_gaussians(gaussians, offset: np.ndarray, scale: float):
+    """x -> x * scale + offset; rotations and SH are unchanged by a translation + uniform scale."""
+    import dataclasses as _dc
+    import math
+
+    import torch
+
+    offset_t = torch.as_tensor(offset, dtype=gaussians.means.dtype)
+    return _dc.replace(
+        gaussians,
+        means=gaussians.means * scale + offset_t,
+        log_scales=gaussians.log_scales + math.log(scale),
+    )
