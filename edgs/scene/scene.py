@@ -71,6 +71,11 @@ class Scene:
         pts = None if self.points is None else norm.apply_points(self.points)
         out = dataclasses.replace(self, cameras=cams, points=pts, normalization=Normalization())
         out._cache = self._cache
+        if self.image_loader is not None:
+            # loaders may use the pose (generated scenes render the camera): give them the original camera
+            originals = {c.name: c for c in self.cameras}
+            loader = self.image_loader
+            out.image_loader = lambda cam: loader(originals.get(cam.name, cam))
         return out
 
     @property

@@ -1,0 +1,216 @@
+"""Render a trained run along a camera path to an mp4 (and optionally PNG frames).
+
+A run folder holds the splats (point_cloud.ply, in the scene's world frame) and says which
+scene it was trained on (config.yaml / config.json: `scene`, `scene_format`, `data_factor`),
+or lists its cameras itself (cameras.json). Frames are rendered with edgs.render.rasterize
+and encoded with imageio-ffmpeg (H.264, yuv420p); outputs appear atomically.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from edgs.errors import EdgsError
+from edgs.scene.cameras import Camera
+
+
+@dataclass
+class RunData:
+    """What a viewer or renderer needs from a run: splats, cameras, background, scene."""
+
+    ply: Path
+    gaussians: object  # edgs.gaussians.Gaussians
+    cameras: list[Camera]  # training cameras (all cameras when the split is unknown)
+    background: np.ndarray
+    scene: object | None = None  # edgs Scene when the scene folder could be loaded
+
+
+def read_run_config(run_dir: Path) -> dict:
+    """RUN_DIR/config.yaml or config.json as a dict ({} when there is none)."""
+    for name in ("config.yaml", "config.yml", "config.json"):
+        path = run_dir / name
+        if path.is_file():
+            try:
+                if path.suffix == ".json":
+                    return json.loads(path.read_text())
+                import yaml
+
+                return yaml.safe_load(path.read_text()) or {}
+            except Exception as exc:
+                raise EdgsError(f"{path}: unreadable run configuration ({exc})") from exc
+    return {}
+
+
+def load_run(path: str | Path, load_scene: bool = True) -> RunData:
+    """The splats and cameras of a run folder (or of a bare .ply, then without cameras)."""
+    from edgs.app.viewer import find_ply
+    from edgs.io.ply import read_ply
+
+    path = Path(path)
+    ply = find_ply(path)
+    try:
+        gaussians = read_ply(ply)
+    except ValueError as exc:
+        raise EdgsError(str(exc)) from exc
+    run_dir = path if path.is_dir() else ply.parent
+    config = read_run_config(run_dir)
+    background = np.zeros(3)
+    scene = None
+    cameras: list[Camera] = []
+    scene_path = config.get("scene") if isinstance(config, dict) else None
+    if load_scene and scene_path:
+        scene_path = Path(scene_path)
+        if not scene_path.is_absolute() and not scene_path.exists():
+            scene_path = run_dir / scene_path
+        if scene_path.exists():
+            from edgs.scene import load_scene as _load_scene
+
+            scene = _load_scene(scene_path, format=config.get("scene_format") or None,
+                                data_factor=int(config.get("data_factor") or 1))
+            cameras = scene.train_cameras or scene.cameras
+            background = np.asarray(scene.background, dtype=np.float64)
+    if not cameras:
+        cameras = _cameras_json(run_dir)
+    if "background" in config and config["background"] is not None:
+        background = np.asarray(config["background"], dtype=np.float64).reshape(3)
+    return RunData(ply=ply, gaussians=gaussians, cameras=cameras, background=background, scene=scene)
+
+
+def _cameras_json(run_dir: Path) -> list[Camera]:
+    path = run_dir / "cameras.json"
+    if not path.is_file():
+        return []
+    from edgs.scene.writers import camera_from_dict
+
+    try:
+        data = json.loads(path.read_text())
+        items = data["cameras"] if isinstance(data, dict) else data
+        return [camera_from_dict(d) for d in items]
+    except (ValueError, KeyError, TypeError) as exc:
+        raise EdgsError(f"{path}: unreadable cameras ({exc})") from exc
+
+
+def render_frame(gaussians, camera: Camera, background=(0.0, 0.0, 0.0), device: str = "cpu") -> np.ndarray:
+    """(H, W, 3) uint8 image of the Gaussians (world frame) seen by `camera`."""
+    import torch
+
+    from edgs.render import rasterize
+
+    g = gaussians
+    with torch.no_grad():
+        colors, _, _ = rasterize(
+            g.means.to(device).float(),
+            g.quats.to(device).float(),
+            torch.exp(g.log_scales.to(device).float()),
+            torch.sigmoid(g.opacity_logits.to(device).float()),
+            g.colors.to(device).float(),
+            torch.from_numpy(camera.world_to_camera[None]).float().to(device),
+            torch.from_numpy(camera.K[None]).float().to(device),
+            camera.width,
+            camera.height,
+            sh_degree=g.sh_degree,
+            backgrounds=torch.as_tensor(np.asarray(background, np.float32)).reshape(1, 3).to(device),
+        )
+    rgb = colors[0, ..., :3].clamp(0.0, 1.0).cpu().numpy()
+    return (rgb * 255.0 + 0.5).astype(np.uint8)
+
+
+def even_size(camera: Camera) -> Camera:
+    """H.264 in yuv420p needs even sizes: crop the last row/column (intrinsics unchanged)."""
+    import dataclasses
+
+    w, h = camera.width - camera.width % 2, camera.height - camera.height % 2
+    if (w, h) == (camera.width, camera.height):
+        return camera
+    if w < 2 or h < 2:
+        raise EdgsError(f"video size {camera.width}x{camera.height} is too small")
+    return dataclasses.replace(camera, width=w, height=h)
+
+
+def write_video(
+    gaussians, cameras: list[Camera], out: str | Path, fps: float = 30.0, png_dir: str | Path | None = None,
+    background=(0.0, 0.0, 0.0), device: str = "cpu", progress: bool = True,
+) -> dict:
+    """Render every camera and write an mp4 (and PNGs); both appear atomically.
+
+    Returns {"video", "frames", "width", "height", "fps", "png_dir"}.
+    """
+    import imageio.v2 as imageio
+    from tqdm import tqdm
+
+    out = Path(out)
+    if out.suffix.lower() not in (".mp4", ".mov", ".mkv", ".m4v"):
+        raise EdgsError(f"{out}: the video must be an .mp4 (or .mov/.mkv) file")
+    cameras = [even_size(c) for c in cameras]
+    sizes = {(c.width, c.height) for c in cameras}
+    if len(sizes) != 1:
+        raise EdgsError(f"camera path has frames of different sizes {sorted(sizes)}")
+    width, height = sizes.pop()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp_video = out.with_name(f".{out.stem}.tmp-{os.getpid()}{out.suffix}")
+    tmp_png = None
+    if png_dir is not None:
+        png_dir = Path(png_dir)
+        png_dir.parent.mkdir(parents=True, exist_ok=True)
+        tmp_png = Path(tempfile.mkdtemp(prefix=f".{png_dir.name}.tmp-", dir=png_dir.parent))
+    writer = imageio.get_writer(
+        str(tmp_video), format="FFMPEG", fps=float(fps), codec="libx264", pixelformat="yuv420p",
+        quality=8, macro_block_size=1, ffmpeg_log_level="error",
+    )
+    try:
+        for index, camera in enumerate(tqdm(cameras, desc="rendering", unit="frame", disable=not progress)):
+            frame = render_frame(gaussians, camera, background, device)
+            writer.append_data(frame)
+            if tmp_png is not None:
+                imageio.imwrite(tmp_png / f"frame_{index:05d}.png", frame)
+        writer.close()
+    except BaseException:
+        writer.close()
+        tmp_video.unlink(missing_ok=True)
+        if tmp_png is not None:
+            shutil.rmtree(tmp_png, ignore_errors=True)
+        raise
+    os.replace(tmp_video, out)
+    if tmp_png is not None:
+        if png_dir.exists():
+            if not (png_dir.is_dir() and _only_frames(png_dir)):  # never delete user files
+                shutil.rmtree(tmp_png, ignore_errors=True)
+                raise EdgsError(f"{png_dir}: exists and holds other files; PNG frames not written")
+            shutil.rmtree(png_dir)
+        os.replace(tmp_png, png_dir)
+    return {"video": str(out), "frames": len(cameras), "width": width, "height": height, "fps": float(fps),
+            "png_dir": None if png_dir is None else str(png_dir)}
+
+
+def _only_frames(folder: Path) -> bool:
+    """True when `folder` holds nothing but frame_XXXXX.png files (a previous output)."""
+    return all(p.is_file() and p.name.startswith("frame_") and p.suffix == ".png" for p in folder.iterdir())
+
+
+def render_run(
+    run: str | Path, path: str = "orbit", out: str | Path = "video.mp4", frames: int = 120, fps: float = 30.0,
+    png_dir: str | Path | None = None, width: int | None = None, height: int | None = None,
+    device: str = "cpu", background=None,
+) -> dict:
+    """`edgs render`: the run's splats along an orbit/spiral/train path to a video."""
+    from edgs.app.camera_paths import make_path
+
+    data = load_run(run)
+    if not data.cameras:
+        raise EdgsError(
+            f"{run}: the run does not say which cameras it was trained with (no loadable scene in its config, "
+            "no cameras.json); cannot build a camera path"
+        )
+    cameras = sorted(data.cameras, key=lambda c: c.name)
+    path_cameras = make_path(path, cameras, frames, width, height)
+    bg = data.background if background is None else np.asarray(background, float)
+    result = write_video(data.gaussians, path_cameras, out, fps=fps, png_dir=png_dir, background=bg, device=device)
+    result["path"] = path
+    result["ply"] = str(data.ply)
+    return result

@@ -1,0 +1,243 @@
+"""Jobs, the resumable result store, and the loop that runs a suite.
+
+One result file per (suite, scene, configuration): `<out>/<suite>/<scene>/<config>.json`.
+A finished configuration is never recomputed: a file with status "ok" and the same
+fingerprint (recipe + scene protocol + budget) is kept as is, and an identical recipe that
+finished in another suite (the 3DGS baseline appears in several) is copied instead of
+retrained. Failed and skipped configurations are retried on the next run.
+
+The runner is injected: any callable `runner(job) -> dict` (see `RunOutput`) with an
+optional `capabilities()` -> {name: (available, reason)}; `edgs.bench.trainer_runner`
+provides the real one, tests use fakes.
+"""
+from __future__ import annotations
+
+import dataclasses
+import datetime as _dt
+import json
+import os
+import platform
+import time
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+from edgs.bench.scenes import SceneSpec
+from edgs.bench.suites import BenchConfig, Budget, Suite, fingerprint
+
+SCHEMA_VERSION = 1
+# bump when the meaning of a result changes, so that old files are recomputed
+HARNESS_VERSION = 1
+
+
+@dataclass
+class Job:
+    """One (suite, scene, configuration) to run at a budget, in `run_dir`."""
+
+    suite: str
+    scene: SceneSpec
+    config: BenchConfig
+    budget: Budget
+    run_dir: Path
+
+    def recipe(self) -> dict:
+        """The resolved recipe: everything that determines the result (no names or labels)."""
+        c, b = self.config, self.budget
+        opts = dict(c.init_options)
+        init = self.scene.baseline_init if c.init == "baseline" else c.init
+        recipe = {
+            "init": init,
+            "strategy": c.strategy,
+            "noise_means": c.noise_means,
+            "noise_colors": c.noise_colors,
+            "duplicate": c.duplicate,
+            "duplicate_sigma": c.duplicate_sigma,
+            "train_views": c.train_views,
+            "track_motion": c.track_motion,
+        }
+        if init == "edgs":
+            recipe["edgs"] = {
+                "num_refs": int(opts.pop("num_refs", max(1, round(b.num_refs * c.refs_scale)))),
+                "matches_per_ref": int(opts.pop("matches_per_ref", max(1, round(b.matches_per_ref * c.matches_scale)))),
+                "neighbours": int(opts.pop("neighbours", b.neighbours)),
+                **opts,
+            }
+        if init == "random":
+            recipe["random_points"] = int(round(b.random_points * self.scene.random_points_scale))
+        return recipe
+
+    def fingerprint(self) -> str:
+        scene = {k: v for k, v in self.scene.as_dict().items() if k != "note"}
+        if scene.get("generated"):
+            scene["path"] = ""  # a generated scene is defined by its parameters
+        return fingerprint({"recipe": self.recipe(), "scene": scene, "budget": dataclasses.asdict(self.budget),
+                            "harness": HARNESS_VERSION})
+
+
+# What a runner returns (a plain dict):
+#   metrics: {"psnr", "ssim", "lpips" (or None), "lpips_reason" (when None)}
+#   num_gaussians, num_init_gaussians (optional), steps
+#   seconds: {"init", "train", "total"}  (total includes init)
+#   curve: [{"step", "seconds" (wall incl. init), "loss", "psnr", "ssim", "num_gaussians"}]
+#   motion: MotionTracker.result() or None;  notes: [str]
+RunOutput = dict
+Runner = Callable[[Job], RunOutput]
+
+
+class ResultStore:
+    """Result files under `root` (atomic writes, one JSON per job)."""
+
+    def __init__(self, root: str | Path) -> None:
+        self.root = Path(root)
+
+    def path(self, suite: str, scene: str, config: str) -> Path:
+        return self.root / suite / scene / f"{config}.json"
+
+    def load(self, suite: str, scene: str, config: str) -> dict | None:
+        return _read_json(self.path(suite, scene, config))
+
+    def save(self, record: dict) -> Path:
+        path = self.path(record["suite"], record["scene"], record["config"])
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(record, indent=1, default=_json_default))
+        os.replace(tmp, path)
+        return path
+
+    def find_ok(self, scene: str, fp: str) -> dict | None:
+        """A finished result with this fingerprint in any suite."""
+        for path in sorted(self.root.glob(f"*/{scene}/*.json")):
+            record = _read_json(path)
+            if record and record.get("status") == "ok" and record.get("fingerprint") == fp:
+                return record
+        return None
+
+    def records(self, suite: str, scenes: list[str] | None = None) -> list[dict]:
+        out = []
+        for path in sorted((self.root / suite).glob("*/*.json")):
+            record = _read_json(path)
+            if record and (scenes is None or record.get("scene") in scenes):
+                out.append(record)
+        return out
+
+
+def _read_json(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def _json_default(obj):
+    if isinstance(obj, Path):
+        return str(obj)
+    if hasattr(obj, "tolist"):
+        return obj.tolist()
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def machine_info() -> dict:
+    """The machine a result was measured on (shown in the report)."""
+    cpu = platform.processor() or ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    info = {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
+            "system": f"{platform.system()} {platform.release()}"}
+    try:
+        import torch
+
+        info["torch"] = torch.__version__
+        info["torch_threads"] = torch.get_num_threads()
+        info["cuda"] = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
+    except Exception:  # torch missing or broken: the report says so
+        info["torch"] = None
+    return info
+
+
+@dataclass
+class SuiteRunSummary:
+    ran: int = 0
+    kept: int = 0      # finished before, not recomputed
+    reused: int = 0    # same recipe finished in another suite, copied
+    skipped: int = 0   # a requirement is missing (reason recorded)
+    failed: int = 0
+
+
+def run_suite(suite: Suite, scenes: list[SceneSpec], budget: Budget, store: ResultStore,
+              runner: Runner, runs_root: str | Path | None = None, command: str = "",
+              progress: bool = True, force: bool = False) -> SuiteRunSummary:
+    """Run every configuration of `suite` on every scene (resumable, see the module docstring)."""
+    from tqdm import tqdm
+
+    runs_root = Path(runs_root) if runs_root else store.root / "runs"
+    summary = SuiteRunSummary()
+    capabilities = runner.capabilities() if hasattr(runner, "capabilities") else {}
+    jobs = [Job(suite.name, scene, config, budget, runs_root / suite.name / scene.name / config.name)
+            for scene in scenes for config in suite.configs]
+    bar = tqdm(jobs, desc=f"bench {suite.name}", unit="run", disable=not progress)
+    for job in bar:
+        bar.set_postfix_str(f"{job.scene.name}/{job.config.name}")
+        fp = job.fingerprint()
+        existing = store.load(suite.name, job.scene.name, job.config.name)
+        if not force and existing and existing.get("status") == "ok" and existing.get("fingerprint") == fp:
+            summary.kept += 1
+            continue
+        base = _base_record(job, fp, command)
+        other = None if force else store.find_ok(job.scene.name, fp)
+        if other is not None:
+            record = {**other, **base, "status": "ok", "reused_from": f"{other['suite']}/{other['config']}"}
+            for key in ("created", "elapsed", "run_dir", "machine", "command"):
+                record[key] = other.get(key)
+            store.save(record)
+            summary.reused += 1
+            continue
+        need = job.config.requires
+        if need and not capabilities.get(need, (False, f"runner does not provide '{need}'"))[0]:
+            reason = capabilities.get(need, (False, f"runner does not provide '{need}'"))[1]
+            store.save({**base, "status": "skipped", "reason": reason})
+            summary.skipped += 1
+            continue
+        start = time.perf_counter()
+        try:
+            output = runner(job)
+        except KeyboardInterrupt:
+            raise
+        except Exception as exc:  # one broken configuration must not stop the suite
+            store.save({**base, "status": "failed", "reason": f"{type(exc).__name__}: {exc}",
+                        "traceback": traceback.format_exc(), "elapsed": time.perf_counter() - start})
+            summary.failed += 1
+            tqdm.write(f"bench {suite.name}: {job.scene.name}/{job.config.name} failed: {exc}")
+            continue
+        if output.get("skipped"):
+            store.save({**base, "status": "skipped", "reason": output["skipped"]})
+            summary.skipped += 1
+            continue
+        store.save({**base, **output, "status": "ok", "elapsed": time.perf_counter() - start})
+        summary.ran += 1
+    return summary
+
+
+def _base_record(job: Job, fp: str, command: str) -> dict:
+    return {
+        "schema": SCHEMA_VERSION,
+        "suite": job.suite,
+        "scene": job.scene.name,
+        "config": job.config.name,
+        "label": job.config.label,
+        "x": job.config.x,
+        "group": job.config.group,
+        "fingerprint": fp,
+        "recipe": job.recipe(),
+        "budget": dataclasses.asdict(job.budget),
+        "scene_spec": job.scene.as_dict(),
+        "run_dir": str(job.run_dir),
+        "machine": machine_info(),
+        "command": command,
+        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+    }

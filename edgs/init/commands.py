@@ -1,0 +1,134 @@
+"""`edgs init SCENE --out DIR`: EDGS initialisation of a scene folder.
+
+Writes DIR/init.ply (3DGS .ply, the scene's world frame), DIR/init.json
+({"num_gaussians", "seconds", "config", "info"}) and DIR/init_matches.png (the matches
+and confidences of the first reference view). All writes are atomic.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+
+def add_parser(subparsers) -> None:
+    from edgs.init.config import MATCHERS, NEIGHBOUR_DISTANCES, SAMPLING_MODES, SH_REST_MODES, InitConfig
+
+    d = InitConfig()
+    p = subparsers.add_parser("init", help="EDGS dense initialisation: scene folder -> init.ply",
+                              formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("scene", help="scene folder (COLMAP, NeRF-synthetic, transforms.json, LLFF)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--format", default=None, help="force the scene format")
+    p.add_argument("--data-factor", type=int, default=1, help="image downscale factor")
+    p.add_argument("--test-every", type=int, default=8, help="hold out every N-th view (not used for init)")
+    p.add_argument("--matcher", choices=MATCHERS, default=d.matcher)
+    p.add_argument("--refs", type=int, default=d.num_references, help="reference-view budget")
+    p.add_argument("--neighbours", type=int, default=d.num_neighbours, help="nearest neighbours per reference")
+    p.add_argument("--distance", choices=NEIGHBOUR_DISTANCES, default=d.neighbour_distance, help="camera distance")
+    p.add_argument("--samples", type=int, default=d.samples_per_reference, help="points sampled per reference")
+    p.add_argument("--match-max-side", type=int, default=None, help="matcher working resolution (longest side, px)")
+    p.add_argument("--tau-corr", type=float, default=d.tau_corr, help="confidence threshold")
+    p.add_argument("--tau-proj-ndc", type=float, default=d.tau_proj_ndc, help="reprojection threshold (NDC units)")
+    p.add_argument("--tau-proj-px", type=float, default=None, help="reprojection threshold in pixels (overrides NDC)")
+    p.add_argument("--no-confidence-filter", action="store_true")
+    p.add_argument("--no-reprojection-filter", action="store_true")
+    p.add_argument("--sampling", choices=SAMPLING_MODES, default=d.sampling)
+    p.add_argument("--no-multiview", action="store_true", help="no multi-view refinement of multiply-matched points")
+    p.add_argument("--no-sh", action="store_true", help="DC colour only (no SH fit)")
+    p.add_argument("--sh-rest-mode", choices=SH_REST_MODES, default=d.sh_rest_mode)
+    p.add_argument("--scale-k", type=float, default=d.scale_k, help="sigma = k * depth / focal_px")
+    p.add_argument("--roma-weights", default=None, help="roma_outdoor.pth (or EDGS_ROMA_WEIGHTS)")
+    p.add_argument("--dinov2-weights", default=None, help="dinov2_vitl14_pretrain.pth (or EDGS_DINOV2_WEIGHTS)")
+    p.add_argument("--point-cloud", default=None, help=".ply with colours used instead of matching")
+    p.add_argument("--device", default=d.device)
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=run_init)
+
+
+def config_from_args(args: argparse.Namespace):
+    from edgs.init.config import InitConfig
+
+    matcher = "pointcloud" if args.point_cloud and args.matcher == InitConfig().matcher else args.matcher
+    return InitConfig(
+        num_references=args.refs, num_neighbours=args.neighbours, neighbour_distance=args.distance,
+        matcher=matcher, match_max_side=args.match_max_side, roma_weights=args.roma_weights,
+        dinov2_weights=args.dinov2_weights, point_cloud=args.point_cloud, tau_corr=args.tau_corr,
+        tau_proj_ndc=args.tau_proj_ndc, tau_proj_px=args.tau_proj_px,
+        use_confidence_filter=not args.no_confidence_filter, use_reprojection_filter=not args.no_reprojection_filter,
+        sampling=args.sampling, samples_per_reference=args.samples, multiview_refine=not args.no_multiview,
+        fit_sh=not args.no_sh, sh_rest_mode=args.sh_rest_mode, scale_k=args.scale_k, device=args.device,
+        seed=args.seed,
+    )
+
+
+def _write_text_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def save_match_plot(path: Path, scene, preview: dict) -> None:
+    """PNG: reference image with the sampled pixels, each neighbour, its confidence and warp."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ref = preview["reference"]
+    nbs = preview["neighbours"]
+    cam = scene.cameras[ref]
+    fig, axes = plt.subplots(1 + len(nbs), 3, figsize=(12, 3.2 * (1 + len(nbs))), squeeze=False)
+    axes[0, 0].imshow(scene.image(ref))
+    pix = preview["sampled_pixels"]
+    axes[0, 0].scatter(pix % cam.width + 0.5, pix // cam.width + 0.5, s=0.2, c="w", alpha=0.5)
+    axes[0, 0].set_title(f"reference {cam.name} + {len(pix)} samples")
+    best = np.max(np.stack(preview["confidences"]), axis=0)
+    axes[0, 1].imshow(best, vmin=0, vmax=1, cmap="viridis")
+    axes[0, 1].set_title("max confidence over neighbours")
+    axes[0, 2].axis("off")
+    for row, (j, warp, conf) in enumerate(zip(nbs, preview["warps"], preview["confidences"]), start=1):
+        nb = scene.cameras[j]
+        axes[row, 0].imshow(scene.image(j))
+        axes[row, 0].set_title(f"neighbour {nb.name}")
+        axes[row, 1].imshow(conf, vmin=0, vmax=1, cmap="viridis")
+        axes[row, 1].set_title("confidence (in reference pixels)")
+        rgb = np.zeros(warp.shape[:2] + (3,))
+        rgb[..., 0] = np.clip(warp[..., 0] / nb.width, 0, 1)
+        rgb[..., 1] = np.clip(warp[..., 1] / nb.height, 0, 1)
+        rgb[..., 2] = 0.5
+        axes[row, 2].imshow(rgb * (conf[..., None] > 0.05))
+        axes[row, 2].set_title("warp: R = x / W, G = y / H (confident)")
+    for ax in axes.ravel():
+        ax.set_xticks([]), ax.set_yticks([])
+    fig.tight_layout()
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=80)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def run_init(args: argparse.Namespace) -> int:
+    from edgs.init.pipeline import initialize
+    from edgs.io.ply import write_ply
+    from edgs.scene.loaders import load_scene
+
+    config = config_from_args(args)
+    config.validate()
+    scene = load_scene(args.scene, format=args.format, data_factor=args.data_factor, test_every=args.test_every)
+    result = initialize(scene, config, progress=not args.quiet)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_ply(out / "init.ply", result.gaussians)
+    info = {k: v for k, v in result.info.items() if k != "per_reference"}
+    summary = {"num_gaussians": len(result.gaussians), "seconds": dict(result.seconds), "config": config.to_dict(),
+               "info": info}
+    _write_text_atomic(out / "init.json", json.dumps(summary, indent=2))
+    if result.preview is not None:
+        save_match_plot(out / "init_matches.png", scene, result.preview)
+    print(f"edgs init: {len(result.gaussians)} Gaussians in {result.seconds['total']:.1f} s -> {out / 'init.ply'}")
+    return 0

@@ -1,0 +1,121 @@
+"""Configuration of the EDGS initialisation (one dataclass, defaults = the paper's).
+
+Thresholds are in pixels of the training images. The paper's reprojection threshold
+tau_proj = 0.01 is an L1 error in NDC units ([-1, 1] across the image). One NDC unit is
+width / 2 pixels, so 0.01 NDC ~ 0.005 * width px (2 px at 400 px, 6.2 px at 1237 px).
+We apply it to the Euclidean pixel error in each view (L2 <= L1, so it is never looser
+than the paper's): ``tau_proj_px = tau_proj_ndc * max(width, height) / 2`` of the
+reference view unless `tau_proj_px` is given explicitly.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+from edgs.errors import EdgsError
+
+MATCHERS = ("pixelmap_dis", "dis", "roma", "pointcloud")
+NEIGHBOUR_DISTANCES = ("frobenius", "scale_aware")
+SAMPLING_MODES = ("uniform", "confidence")
+SH_REST_MODES = ("residual", "paper")
+
+
+@dataclass
+class InitConfig:
+    """EDGS initialisation settings.
+
+    Reference views and neighbours:
+        num_references: reference-view budget (paper: up to 180); every training view
+            is a reference when there are fewer.
+        num_neighbours: J nearest neighbours matched per reference (paper: 2).
+        neighbour_distance: "scale_aware" (viewing-direction angle in radians plus
+            camera-centre distance / scene radius; measured better, see
+            docs/performance.md) or "frobenius" (the paper's: Euclidean distance of
+            flattened world-to-camera matrices).
+    Matching:
+        matcher: "pixelmap_dis" (offline default), "dis", "roma" or "pointcloud".
+        match_max_side: working resolution of the matcher (longest side, px);
+            None = the training resolution.
+        roma_weights, dinov2_weights: weight files for RoMa (or EDGS_ROMA_WEIGHTS /
+            EDGS_DINOV2_WEIGHTS, or the torch hub cache).
+        point_cloud: .ply with colours used instead of matching ("pointcloud").
+    Sampling (paper Sec. 3.4):
+        tau_corr: confidence threshold (paper 0.05).
+        tau_proj_ndc / tau_proj_px: reprojection threshold, see the module docstring.
+        use_confidence_filter, use_reprojection_filter, sampling: ablation switches
+            ("uniform" = the paper, "confidence" = proportional to confidence).
+        samples_per_reference: M (paper 20k).
+        multiview_refine: re-solve points matched in several neighbours over all views.
+    Per-point parameters:
+        fit_sh: least-squares SH fit (else only DC); sh_degree: 3.
+        sh_rest_mode: "residual" (DC from the reference pixel, higher bands fitted by
+            min-norm least squares to what DC leaves unexplained) or "paper" (the
+            supplement: full pseudo-inverse fit, index 0 then replaced by the reference
+            colour).
+        dc_from_reference: DC from the reference pixel (else from the fit).
+        scale_k: isotropic sigma = scale_k * depth / focal_px (world units).
+        opacity: initial opacity (0.5).
+        seed: random seed of k-means and sampling.
+    """
+
+    num_references: int = 180
+    num_neighbours: int = 2
+    neighbour_distance: str = "scale_aware"
+    matcher: str = "pixelmap_dis"
+    match_max_side: int | None = None
+    pixelmap_quality: str = "low"
+    roma_weights: str | None = None
+    dinov2_weights: str | None = None
+    roma_coarse_res: int = 560
+    roma_upsample_res: int = 864
+    point_cloud: str | None = None
+    point_cloud_max_points: int | None = None
+    tau_corr: float = 0.05
+    tau_proj_ndc: float = 0.01
+    tau_proj_px: float | None = None
+    use_confidence_filter: bool = True
+    use_reprojection_filter: bool = True
+    sampling: str = "uniform"
+    samples_per_reference: int = 20_000
+    multiview_refine: bool = True
+    fit_sh: bool = True
+    sh_degree: int = 3
+    sh_rest_mode: str = "residual"
+    dc_from_reference: bool = True
+    scale_k: float = 1.0
+    opacity: float = 0.5
+    seed: int = 0
+    device: str = "cpu"
+
+    def validate(self) -> None:
+        """Raise EdgsError for settings that cannot work."""
+        checks = [
+            (self.matcher in MATCHERS, f"matcher must be one of {MATCHERS}, got {self.matcher!r}"),
+            (self.neighbour_distance in NEIGHBOUR_DISTANCES,
+             f"neighbour_distance must be one of {NEIGHBOUR_DISTANCES}, got {self.neighbour_distance!r}"),
+            (self.sampling in SAMPLING_MODES, f"sampling must be one of {SAMPLING_MODES}, got {self.sampling!r}"),
+            (self.sh_rest_mode in SH_REST_MODES, f"sh_rest_mode must be one of {SH_REST_MODES}"),
+            (self.num_references >= 1, "num_references must be >= 1"),
+            (self.num_neighbours >= 1, "num_neighbours must be >= 1"),
+            (self.samples_per_reference >= 1, "samples_per_reference must be >= 1"),
+            (0 <= self.sh_degree <= 3, "sh_degree must be 0..3"),
+            (0.0 < self.opacity < 1.0, "opacity must be in (0, 1)"),
+            (self.scale_k > 0, "scale_k must be > 0"),
+            (self.match_max_side is None or self.match_max_side >= 32, "match_max_side must be >= 32"),
+            (self.matcher != "pointcloud" or bool(self.point_cloud), "matcher 'pointcloud' needs point_cloud=PATH"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise EdgsError(f"init config: {message}")
+        if self.point_cloud and not Path(self.point_cloud).is_file():
+            raise EdgsError(f"{self.point_cloud}: point cloud file not found")
+
+    def reprojection_threshold_px(self, width: int, height: int) -> float:
+        """tau_proj in pixels for an image of this size (see the module docstring)."""
+        if self.tau_proj_px is not None:
+            return float(self.tau_proj_px)
+        return float(self.tau_proj_ndc) * max(width, height) / 2.0
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)

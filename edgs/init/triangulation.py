@@ -1,0 +1,172 @@
+"""Batched triangulation in pixel coordinates (pixel centre at +0.5, edgs cameras).
+
+Each view contributes the two DLT rows  u * P[2] - P[0]  and  v * P[2] - P[1]  (P[2] is
+the w row of the 3x4 projection K [R | t], whose value is the camera depth z). The
+equations are conditioned before solving (Hartley): pixel coordinates are centred and
+scaled per view, world coordinates are centred and scaled by the cameras involved, and
+every row is scaled to unit norm. The homogeneous solution is the eigenvector of the
+smallest eigenvalue of the 4x4 normal matrix.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def _image_conditioning(camera_K: np.ndarray) -> np.ndarray:
+    """3x3 T mapping pixels to roughly [-1, 1] (centre at the principal point, scale by focal)."""
+    fx, fy, cx, cy = camera_K[0, 0], camera_K[1, 1], camera_K[0, 2], camera_K[1, 2]
+    s = 1.0 / max(fx, fy)
+    return np.array([[s, 0.0, -s * cx], [0.0, s, -s * cy], [0.0, 0.0, 1.0]])
+
+
+def _world_conditioning(projections: np.ndarray) -> np.ndarray:
+    """4x4 H with X_world = H X_cond, centred on the camera centres and scaled by their spread."""
+    centres = []
+    for P in projections:
+        _, _, vt = np.linalg.svd(P)
+        c = vt[-1]
+        centres.append(c[:3] / c[3])
+    centres = np.array(centres)
+    mean = centres.mean(0)
+    spread = float(np.linalg.norm(centres - mean, axis=1).max())
+    if not np.isfinite(spread) or spread <= 0:
+        spread = 1.0
+    H = np.eye(4)
+    H[:3, :3] *= spread
+    H[:3, 3] = mean
+    return H
+
+
+def _conditioned(projections: np.ndarray, intrinsics: np.ndarray, uv: np.ndarray):
+    """Conditioned projections (V, 3, 4), pixels (N, V, 2) and the world de-conditioning H."""
+    H = _world_conditioning(projections)
+    Ps, uvs = [], []
+    for v in range(projections.shape[0]):
+        T = _image_conditioning(intrinsics[v])
+        Ps.append(T @ projections[v] @ H)
+        uvs.append(uv[:, v] * T[0, 0] + T[:2, 2])
+    return np.stack(Ps), np.stack(uvs, axis=1), H
+
+
+def triangulate_views(
+    projections: np.ndarray,
+    intrinsics: np.ndarray,
+    uv: np.ndarray,
+    weights: np.ndarray | None = None,
+) -> np.ndarray:
+    """Linear (DLT) triangulation of N points seen in V views.
+
+    Args:
+        projections: (V, 3, 4) pixel projection matrices K [R | t].
+        intrinsics: (V, 3, 3) the K of each view (for conditioning only).
+        uv: (N, V, 2) pixel coordinates (pixel centre at +0.5).
+        weights: (N, V) 0/1 (or soft) view weights; None = all views. Points need
+            two views with non-zero weight.
+    Returns:
+        (N, 3) float64 world points; NaN where the solution is at infinity or not finite.
+    """
+    projections = np.asarray(projections, np.float64)
+    uv = np.asarray(uv, np.float64)
+    n, nv = uv.shape[:2]
+    if weights is None:
+        weights = np.ones((n, nv))
+    weights = np.asarray(weights, np.float64)
+    Pc, uvc, H = _conditioned(projections, np.asarray(intrinsics, np.float64), uv)
+    normal = np.zeros((n, 4, 4))
+    for v in range(nv):
+        for coord in range(2):
+            rows = uvc[:, v, coord, None] * Pc[v, 2][None] - Pc[v, coord][None]  # (N, 4)
+            rows /= np.linalg.norm(rows, axis=1, keepdims=True) + 1e-300
+            rows *= np.sqrt(weights[:, v])[:, None]
+            normal += rows[:, :, None] * rows[:, None, :]
+    _, vecs = np.linalg.eigh(normal)
+    X = vecs[:, :, 0] @ H.T  # back to world homogeneous
+    with np.errstate(divide="ignore", invalid="ignore"):
+        points = X[:, :3] / X[:, 3:4]
+    bad = ~np.all(np.isfinite(points), axis=1) | (np.abs(X[:, 3]) < 1e-12 * np.abs(X[:, :3]).max(1))
+    points[bad] = np.nan
+    return points
+
+
+def triangulate_pair(P_a, K_a, P_b, K_b, uv_a, uv_b) -> np.ndarray:
+    """DLT triangulation of matched pixels (N, 2) in views a and b; (N, 3) world points."""
+    uv = np.stack([np.asarray(uv_a, np.float64), np.asarray(uv_b, np.float64)], axis=1)
+    return triangulate_views(np.stack([P_a, P_b]), np.stack([K_a, K_b]), uv)
+
+
+def project(projection: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels (N, 2) and w = camera depth (N,) of world points under a 3x4 pixel projection."""
+    homo = points @ projection[:, :3].T + projection[:, 3]
+    w = homo[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return homo[:, :2] / w[:, None], w
+
+
+def reprojection_error(projection: np.ndarray, points: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Euclidean pixel distance (N,) between the projection of points and uv; inf behind the camera."""
+    proj, w = project(projection, points)
+    err = np.linalg.norm(proj - uv, axis=1)
+    err[~(w > 0) | ~np.isfinite(err)] = np.inf
+    return err
+
+
+def in_front(projection: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(N,) True where the point has positive depth in the camera (and is finite)."""
+    _, w = project(projection, points)
+    return np.isfinite(w) & (w > 0)
+
+
+def refine_multiview(
+    projections: np.ndarray,
+    uv: np.ndarray,
+    weights: np.ndarray,
+    points: np.ndarray,
+    iterations: int = 3,
+) -> np.ndarray:
+    """Gauss-Newton minimisation of the summed squared pixel reprojection error.
+
+    Args:
+        projections: (V, 3, 4); uv: (N, V, 2); weights: (N, V) 0/1 view masks;
+        points: (N, 3) initial points (e.g. from `triangulate_views`).
+    Returns:
+        (N, 3) refined points; a point keeps its initial value if a step fails or
+        makes its error larger.
+    """
+    x = np.array(points, np.float64, copy=True)
+    nv = projections.shape[0]
+
+    def cost(pts):
+        total = np.zeros(len(pts))
+        for v in range(nv):
+            proj, w = project(projections[v], pts)
+            r2 = ((proj - uv[:, v]) ** 2).sum(1)
+            r2[~(w > 0)] = np.inf
+            total += np.where(weights[:, v] > 0, r2 * weights[:, v], 0.0)
+        return total
+
+    current = cost(x)
+    for _ in range(iterations):
+        JtJ = np.zeros((len(x), 3, 3))
+        Jtr = np.zeros((len(x), 3))
+        for v in range(nv):
+            P = projections[v]
+            homo = x @ P[:, :3].T + P[:, 3]
+            w = homo[:, 2:3]
+            proj = homo[:, :2] / w
+            r = proj - uv[:, v]  # (N, 2)
+            # d(proj)/dX = (P[:2,:3] - proj * P[2,:3]) / w
+            J = (P[None, :2, :3] - proj[:, :, None] * P[None, 2:3, :3]) / w[:, :, None]  # (N, 2, 3)
+            wv = weights[:, v][:, None, None]
+            JtJ += wv * np.einsum("nki,nkj->nij", J, J)
+            Jtr += weights[:, v][:, None] * np.einsum("nki,nk->ni", J, r)
+        JtJ += 1e-12 * np.trace(JtJ, axis1=1, axis2=2)[:, None, None] * np.eye(3)
+        ok = np.all(np.isfinite(JtJ), axis=(1, 2)) & np.all(np.isfinite(Jtr), axis=1)
+        step = np.zeros_like(x)
+        if ok.any():
+            step[ok] = np.linalg.solve(JtJ[ok], -Jtr[ok][:, :, None])[:, :, 0]
+        candidate = x + step
+        new = cost(candidate)
+        better = ok & (new <= current)
+        x[better] = candidate[better]
+        current = np.where(better, new, current)
+    return x

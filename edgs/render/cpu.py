@@ -1,0 +1,266 @@
+"""CPU backend: compiled C++ kernels (see csrc/) inside torch.autograd.Functions.
+
+Two differentiable stages, as in gsplat, so that info["means2d"] is a real node of the
+graph (its .grad is what densification strategies read):
+
+1. `project`: means, quats, scales, opacities, SH -> radii, means2d, depths, conics,
+   effective opacities, colours (EWA projection and SH evaluation fused in one kernel,
+   hand-written backward).
+2. `composite`: 16x16 tile binning (per-tile lists in depth order), front-to-back
+   blending parallel over tiles, backward parallel over tiles into a per-intersection
+   buffer then summed in a fixed order (deterministic, no atomics).
+
+float32 and float64 are supported; memory is O(N C + intersections + pixels).
+"""
+from __future__ import annotations
+
+import ctypes
+
+import torch
+
+from edgs.render import _build
+
+TILE_SIZE = 16
+_P = ctypes.c_void_p
+_I = ctypes.c_int
+_L = ctypes.c_int64
+_fns: dict = {}
+
+
+def available() -> bool:
+    return _lib() is not None
+
+
+def unavailable_reason() -> str:
+    _lib()
+    return _build.error() or ""
+
+
+def _lib():
+    lib = _build.load()
+    if lib is not None and not _fns:
+        for suffix, real in (("f32", ctypes.c_float), ("f64", ctypes.c_double)):
+            proj_common = [_I, _I, _P, _P, _P, _P, _P, _I, _I, _L, _P, _P, _I, _I, real, real, real, real, _I, _I]
+            f = _fns[("project_fwd", suffix)] = lib[f"edgs_project_fwd_{suffix}"]
+            f.argtypes = proj_common + [_P] * 6
+            f.restype = None
+            f = _fns[("project_bwd", suffix)] = lib[f"edgs_project_bwd_{suffix}"]
+            f.argtypes = proj_common + [_P] * 11
+            f.restype = None
+            f = _fns[("bin_count", suffix)] = lib[f"edgs_bin_count_{suffix}"]
+            f.argtypes = [_L, _L, _P, _P, _P, _I, _I, _I, _P]
+            f.restype = _L
+            f = _fns[("bin_fill", suffix)] = lib[f"edgs_bin_fill_{suffix}"]
+            f.argtypes = [_L, _L, _P, _P, _P, _P, _I, _I, _I, _P, _P, _I]
+            f.restype = None
+            f = _fns[("raster_fwd", suffix)] = lib[f"edgs_raster_fwd_{suffix}"]
+            f.argtypes = [_I, _I, _I, _I] + [_P] * 8 + [_I] + [_P] * 4
+            f.restype = None
+            f = _fns[("raster_bwd", suffix)] = lib[f"edgs_raster_bwd_{suffix}"]
+            f.argtypes = [_I, _I, _I, _I] + [_P] * 8 + [_I, _L] + [_P] * 4 + [_I] + [_P] * 6
+            f.restype = None
+            f = _fns[("ssim_fwd", suffix)] = lib[f"edgs_ssim_fwd_{suffix}"]
+            f.argtypes = [_I, _I, _I, _P, _P, _P, _P, _I]
+            f.restype = ctypes.c_double
+            f = _fns[("ssim_bwd", suffix)] = lib[f"edgs_ssim_bwd_{suffix}"]
+            f.argtypes = [_I, _I, _I, _P, _P, _P, real, _P, _P, _I]
+            f.restype = None
+    return lib
+
+
+def kernel(name: str, dtype: torch.dtype):
+    if _lib() is None:
+        raise RuntimeError(f"edgs CPU kernels unavailable: {unavailable_reason()}")
+    if dtype == torch.float32:
+        return _fns[(name, "f32")]
+    if dtype == torch.float64:
+        return _fns[(name, "f64")]
+    raise TypeError(f"edgs CPU kernels support float32 and float64, not {dtype}")
+
+
+def ptr(t: torch.Tensor | None):
+    return None if t is None else t.data_ptr()
+
+
+def n_threads() -> int:
+    return max(1, torch.get_num_threads())
+
+
+def _c(t: torch.Tensor, dtype) -> torch.Tensor:
+    return t.detach().to(dtype).contiguous()
+
+
+# ------------------------------------------------------------------------------------------
+# projection + SH
+# ------------------------------------------------------------------------------------------
+class _Project(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, means, quats, scales, opacities, sh, viewmats, Ks, settings):
+        width, height, eps2d, near, far, radius_clip, antialiased, sh_degree = settings
+        dtype = means.dtype
+        N, C = means.shape[0], viewmats.shape[0]
+        means_c, quats_c, scales_c, opac_c = (_c(t, dtype) for t in (means, quats, scales, opacities))
+        view_c, Ks_c = _c(viewmats, dtype), _c(Ks, dtype)
+        sh_c = _c(sh, dtype) if sh is not None else None
+        K = sh.shape[-2] if sh is not None else 0
+        cam_stride = N * K * 3 if (sh is not None and sh.dim() == 4) else 0
+        radii = torch.zeros(C, N, 2, dtype=torch.int32)
+        means2d = torch.empty(C, N, 2, dtype=dtype)
+        depths = torch.empty(C, N, dtype=dtype)
+        conics = torch.empty(C, N, 3, dtype=dtype)
+        opac_eff = torch.empty(C, N, dtype=dtype)
+        colors = torch.empty(C, N, 3, dtype=dtype) if sh is not None else None
+        args = (N, C, ptr(means_c), ptr(quats_c), ptr(scales_c), ptr(opac_c), ptr(sh_c), K,
+                sh_degree if sh is not None else 0, cam_stride, ptr(view_c), ptr(Ks_c), width, height, eps2d, near,
+                far, radius_clip, int(antialiased), n_threads())
+        if N > 0:
+            kernel("project_fwd", dtype)(*args, ptr(radii), ptr(means2d), ptr(depths), ptr(conics), ptr(opac_eff),
+                                         ptr(colors))
+        else:
+            means2d.zero_(), depths.zero_(), conics.zero_(), opac_eff.zero_()
+        ctx.save_for_backward(means_c, quats_c, scales_c, opac_c, view_c, Ks_c, radii, *( [sh_c] if sh_c is not None else []))
+        ctx.args = args
+        ctx.has_sh = sh is not None
+        ctx.mark_non_differentiable(radii)
+        if colors is None:
+            colors = torch.zeros(C, N, 0, dtype=dtype)
+        return radii, means2d, depths, conics, opac_eff, colors
+
+    @staticmethod
+    def backward(ctx, _v_radii, v_means2d, v_depths, v_conics, v_opac, v_colors):
+        saved = ctx.saved_tensors
+        means_c, quats_c, scales_c, opac_c, view_c, Ks_c, radii = saved[:7]
+        sh_c = saved[7] if ctx.has_sh else None
+        dtype = means_c.dtype
+        N = means_c.shape[0]
+        C = view_c.shape[0]
+
+        def grad(v, shape):
+            return torch.zeros(shape, dtype=dtype) if v is None else v.to(dtype).contiguous()
+
+        v_means2d = grad(v_means2d, (C, N, 2))
+        v_depths = grad(v_depths, (C, N))
+        v_conics = grad(v_conics, (C, N, 3))
+        v_opac = grad(v_opac, (C, N))
+        v_colors = grad(v_colors, (C, N, 3)) if ctx.has_sh else None
+        g_means = torch.zeros(N, 3, dtype=dtype)
+        g_quats = torch.zeros(N, 4, dtype=dtype)
+        g_scales = torch.zeros(N, 3, dtype=dtype)
+        g_opac = torch.zeros(N, dtype=dtype)
+        g_sh = torch.zeros_like(sh_c) if sh_c is not None else None
+        if N > 0:
+            kernel("project_bwd", dtype)(*ctx.args, ptr(radii), ptr(v_means2d), ptr(v_depths), ptr(v_conics),
+                                         ptr(v_opac), ptr(v_colors), ptr(g_means), ptr(g_quats), ptr(g_scales),
+                                         ptr(g_opac), ptr(g_sh))
+        return g_means, g_quats, g_scales, g_opac, g_sh, None, None, None
+
+
+def project(means, quats, scales, opacities, sh, viewmats, Ks, width, height, eps2d, near_plane, far_plane,
+            radius_clip, antialiased, sh_degree):
+    """Fused projection (+ SH colours when sh is given). Shapes as in reference.project_reference;
+    returns (radii, means2d, depths, conics, opacities, colors or None)."""
+    settings = (int(width), int(height), float(eps2d), float(near_plane), float(far_plane), float(radius_clip),
+                bool(antialiased), int(sh_degree) if sh_degree is not None else 0)
+    radii, means2d, depths, conics, opac, colors = _Project.apply(
+        means, quats, scales, opacities, sh, viewmats, Ks, settings)
+    return radii, means2d, depths, conics, opac, (colors if sh is not None else None)
+
+
+# ------------------------------------------------------------------------------------------
+# binning + compositing
+# ------------------------------------------------------------------------------------------
+def bin_tiles(means2d, radii, depths, camera_ids, C, N_dense, width, height):
+    """Per-tile lists of entries in depth order: (tile_offsets [C*T+1] int64, tile_list [n_isect] int32)."""
+    dtype = means2d.dtype
+    M = means2d.shape[0]
+    tiles = ((width + TILE_SIZE - 1) // TILE_SIZE) * ((height + TILE_SIZE - 1) // TILE_SIZE)
+    counts = torch.zeros(C * tiles, dtype=torch.int64)
+    cam = camera_ids.to(torch.int32).contiguous() if camera_ids is not None else None
+    total = kernel("bin_count", dtype)(M, N_dense, ptr(cam), ptr(means2d), ptr(radii), C, width, height, ptr(counts))
+    offsets = torch.zeros(C * tiles + 1, dtype=torch.int64)
+    torch.cumsum(counts, 0, out=offsets[1:])
+    tile_list = torch.empty(int(total), dtype=torch.int32)
+    kernel("bin_fill", dtype)(M, N_dense, ptr(cam), ptr(means2d), ptr(radii), ptr(depths), C, width, height,
+                              ptr(offsets), ptr(tile_list), n_threads())
+    return offsets, tile_list
+
+
+class _Composite(torch.autograd.Function):
+    """Inputs keep their caller's shapes ([C,N,...] dense or [nnz,...] packed) so that
+    absgrad can be attached to the very tensor the caller holds (info["means2d"])."""
+
+    @staticmethod
+    def forward(ctx, means2d, conics, colors, opacities, backgrounds, depths, radii, camera_ids, geometry):
+        C, N_dense, width, height, absgrad = geometry
+        dtype = means2d.dtype
+        D = colors.shape[-1]
+        ctx.in_shapes = (means2d.shape, conics.shape, colors.shape, opacities.shape)
+        m2d = _c(means2d, dtype).reshape(-1, 2)
+        con = _c(conics, dtype).reshape(-1, 3)
+        col = _c(colors, dtype).reshape(-1, D)
+        opa = _c(opacities, dtype).reshape(-1)
+        rad = radii.to(torch.int32).reshape(-1, 2).contiguous()
+        dep = _c(depths, dtype).reshape(-1)
+        bgs = _c(backgrounds, dtype) if backgrounds is not None else None
+        offsets, tile_list = bin_tiles(m2d, rad, dep, camera_ids, C, N_dense, width, height)
+        out_colors = torch.empty(C, height, width, D, dtype=dtype)
+        out_alphas = torch.empty(C, height, width, 1, dtype=dtype)
+        trans = torch.empty(C, height, width, dtype=dtype)
+        last = torch.empty(C, height, width, dtype=torch.int32)
+        kernel("raster_fwd", dtype)(C, D, width, height, ptr(offsets), ptr(tile_list), ptr(m2d), ptr(con), ptr(col),
+                                    ptr(opa), ptr(rad), ptr(bgs), n_threads(), ptr(out_colors), ptr(out_alphas),
+                                    ptr(trans), ptr(last))
+        ctx.save_for_backward(m2d, con, col, opa, rad, offsets, tile_list, trans, last,
+                              *([bgs] if bgs is not None else []))
+        ctx.geometry = geometry
+        ctx.has_bg = bgs is not None
+        ctx.means2d_input = means2d if absgrad else None
+        return out_colors, out_alphas
+
+    @staticmethod
+    def backward(ctx, v_colors, v_alphas):
+        saved = ctx.saved_tensors
+        m2d, con, col, opa, rad, offsets, tile_list, trans, last = saved[:9]
+        bgs = saved[9] if ctx.has_bg else None
+        C, N_dense, width, height, absgrad = ctx.geometry
+        dtype = m2d.dtype
+        M, D = col.shape[0], col.shape[-1]
+        if v_colors is None:
+            v_colors = torch.zeros(C, height, width, D, dtype=dtype)
+        v_colors = v_colors.to(dtype).contiguous()
+        if v_alphas is None:
+            v_alphas = torch.zeros(C, height, width, 1, dtype=dtype)
+        v_alphas = v_alphas.to(dtype).contiguous()
+        n_isect = tile_list.shape[0]
+        stride = 6 + D + (2 if absgrad else 0)
+        isect = torch.empty(max(n_isect * stride, 1), dtype=dtype)
+        g_m2d = torch.zeros(M, 2, dtype=dtype)
+        g_con = torch.zeros(M, 3, dtype=dtype)
+        g_opa = torch.zeros(M, dtype=dtype)
+        g_col = torch.zeros(M, D, dtype=dtype)
+        g_abs = torch.zeros(M, 2, dtype=dtype) if absgrad else None
+        kernel("raster_bwd", dtype)(C, D, width, height, ptr(offsets), ptr(tile_list), ptr(m2d), ptr(con), ptr(col),
+                                    ptr(opa), ptr(rad), ptr(bgs), n_threads(), n_isect, ptr(v_colors),
+                                    ptr(v_alphas), ptr(trans), ptr(last), int(absgrad), ptr(isect), ptr(g_m2d),
+                                    ptr(g_con), ptr(g_opa), ptr(g_col), ptr(g_abs))
+        g_bg = None
+        if ctx.has_bg and ctx.needs_input_grad[4]:
+            g_bg = (v_colors * trans[..., None]).sum(dim=(1, 2))
+        if ctx.means2d_input is not None:
+            ctx.means2d_input.absgrad = g_abs.reshape(ctx.in_shapes[0])
+        s = ctx.in_shapes
+        return (g_m2d.reshape(s[0]), g_con.reshape(s[1]), g_col.reshape(s[2]), g_opa.reshape(s[3]), g_bg,
+                None, None, None, None)
+
+
+def composite(means2d, conics, colors, opacities, depths, radii, width, height, backgrounds=None, camera_ids=None,
+              n_cameras=None, absgrad=False):
+    """Tile compositing. Dense inputs [C,N,...] or packed [nnz,...] with camera_ids.
+    Returns render_colors [C,H,W,D], render_alphas [C,H,W,1]."""
+    if camera_ids is None:
+        C, N = means2d.shape[:2]
+    else:
+        C, N = int(n_cameras), 1
+    geometry = (int(C), int(N), int(width), int(height), bool(absgrad))
+    return _Composite.apply(means2d, conics, colors, opacities, backgrounds, depths.detach(), radii, camera_ids,
+                            geometry)

@@ -1,0 +1,636 @@
+// CPU kernels of edgs.render: fused projection + SH (forward, backward), tile binning,
+// tile compositing (forward, backward) and a fused SSIM. Called through ctypes on
+// contiguous buffers; every function exists for float (_f32) and double (_f64).
+// Parallel over Gaussians or tiles with OpenMP; no atomics: each output element is
+// written by exactly one thread in a fixed order, so results are bit-identical on repeat.
+#include <omp.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <cstring>
+#include <numeric>
+#include <vector>
+
+#include "project.h"
+
+namespace edgs {
+
+constexpr int TILE = 16;
+constexpr int TILE_PIX = TILE * TILE;
+constexpr int MAX_CHANNELS = 64;
+
+// exp for x <= ~88, vectorisable (Cephes-style range reduction + degree-6 polynomial, ~1 ulp).
+inline float exp_vec(float x) {
+    x = std::max(x, -87.0f);
+    float n = std::floor(x * 1.44269504088896341f + 0.5f);
+    float r = x - n * 0.693359375f;
+    r = r + n * 2.12194440e-4f;
+    float p = 1.9875691500e-4f;
+    p = p * r + 1.3981999507e-3f;
+    p = p * r + 8.3334519073e-3f;
+    p = p * r + 4.1665795894e-2f;
+    p = p * r + 1.6666665459e-1f;
+    p = p * r + 5.0000001201e-1f;
+    p = p * r * r + r + 1.0f;
+    int32_t bits = ((int32_t)n + 127) << 23;
+    float scale;
+    std::memcpy(&scale, &bits, sizeof(scale));
+    return p * scale;
+}
+inline double exp_vec(double x) { return std::exp(x); }
+
+// ------------------------------------------------------------------------------------------
+// projection + SH
+// ------------------------------------------------------------------------------------------
+template <typename T>
+void project_fwd(int N, int C, const T* means, const T* quats, const T* scales, const T* opacities, const T* sh,
+                 int K, int sh_degree, int64_t sh_cam_stride, const T* viewmats, const T* Ks, int width, int height,
+                 T eps2d, T near_plane, T far_plane, T radius_clip, int antialiased, int nthreads, int32_t* radii,
+                 T* means2d, T* depths, T* conics, T* opac_eff, T* colors) {
+    std::vector<Camera<T>> cams(C);
+    for (int c = 0; c < C; ++c) cams[c].load(viewmats + 16 * c, Ks + 9 * c, width, height);
+    const int nb = (sh_degree + 1) * (sh_degree + 1);
+#pragma omp parallel for schedule(static, 256) num_threads(nthreads)
+    for (int64_t g = 0; g < N; ++g) {
+        Projected<T> o;
+        for (int c = 0; c < C; ++c) {
+            int64_t e = (int64_t)c * N + g;
+            project_one(cams[c], means + 3 * g, quats + 4 * g, scales + 3 * g, opacities[g], eps2d, near_plane,
+                        far_plane, radius_clip, antialiased != 0, o);
+            if (!o.visible) {
+                radii[2 * e] = radii[2 * e + 1] = 0;
+                means2d[2 * e] = means2d[2 * e + 1] = 0;
+                depths[e] = 0;
+                conics[3 * e] = conics[3 * e + 1] = conics[3 * e + 2] = 0;
+                opac_eff[e] = 0;
+                if (colors) colors[3 * e] = colors[3 * e + 1] = colors[3 * e + 2] = 0;
+                continue;
+            }
+            radii[2 * e] = o.rx;
+            radii[2 * e + 1] = o.ry;
+            means2d[2 * e] = o.mean2d[0];
+            means2d[2 * e + 1] = o.mean2d[1];
+            depths[e] = o.p[2];
+            for (int i = 0; i < 3; ++i) conics[3 * e + i] = o.conic[i];
+            opac_eff[e] = o.opac_eff;
+            if (colors) {
+                T d[3] = {means[3 * g] - cams[c].centre[0], means[3 * g + 1] - cams[c].centre[1],
+                          means[3 * g + 2] - cams[c].centre[2]};
+                T n = std::max(std::sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]), (T)1e-12);
+                T b[16];
+                sh_bases(sh_degree, d[0] / n, d[1] / n, d[2] / n, b);
+                const T* coef = sh + c * sh_cam_stride + g * (int64_t)K * 3;
+                for (int ch = 0; ch < 3; ++ch) {
+                    T s = 0;
+                    for (int k = 0; k < nb; ++k) s += b[k] * coef[3 * k + ch];
+                    colors[3 * e + ch] = std::max(s + (T)0.5, (T)0);
+                }
+            }
+        }
+    }
+}
+
+template <typename T>
+void project_bwd(int N, int C, const T* means, const T* quats, const T* scales, const T* opacities, const T* sh,
+                 int K, int sh_degree, int64_t sh_cam_stride, const T* viewmats, const T* Ks, int width, int height,
+                 T eps2d, T near_plane, T far_plane, T radius_clip, int antialiased, int nthreads,
+                 const int32_t* radii, const T* v_means2d, const T* v_depths, const T* v_conics, const T* v_opac_eff,
+                 const T* v_colors, T* g_means, T* g_quats, T* g_scales, T* g_opacities, T* g_sh) {
+    std::vector<Camera<T>> cams(C);
+    for (int c = 0; c < C; ++c) cams[c].load(viewmats + 16 * c, Ks + 9 * c, width, height);
+    const int nb = (sh_degree + 1) * (sh_degree + 1);
+#pragma omp parallel for schedule(static, 256) num_threads(nthreads)
+    for (int64_t g = 0; g < N; ++g) {
+        T gm[3] = {0, 0, 0}, gq[4] = {0, 0, 0, 0}, gs[3] = {0, 0, 0}, go = 0;
+        Projected<T> o;
+        for (int c = 0; c < C; ++c) {
+            int64_t e = (int64_t)c * N + g;
+            if (radii[2 * e] <= 0 && radii[2 * e + 1] <= 0) continue;
+            const Camera<T>& cam = cams[c];
+            project_one(cam, means + 3 * g, quats + 4 * g, scales + 3 * g, opacities[g], eps2d, near_plane,
+                        far_plane, radius_clip, antialiased != 0, o);
+            if (!o.visible) continue;
+            // colours (SH) -> direction and coefficients
+            if (v_colors && sh) {
+                T d[3] = {means[3 * g] - cam.centre[0], means[3 * g + 1] - cam.centre[1],
+                          means[3 * g + 2] - cam.centre[2]};
+                T len = std::sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+                T n = std::max(len, (T)1e-12);
+                T u[3] = {d[0] / n, d[1] / n, d[2] / n};
+                T b[16];
+                sh_bases(sh_degree, u[0], u[1], u[2], b);
+                const T* coef = sh + c * sh_cam_stride + g * (int64_t)K * 3;
+                T* gcoef = g_sh + c * sh_cam_stride + g * (int64_t)K * 3;
+                T vraw[3];
+                for (int ch = 0; ch < 3; ++ch) {
+                    T s = 0;
+                    for (int k = 0; k < nb; ++k) s += b[k] * coef[3 * k + ch];
+                    vraw[ch] = (s + (T)0.5 >= 0) ? v_colors[3 * e + ch] : (T)0;
+                }
+                T vb[16];
+                for (int k = 0; k < nb; ++k) {
+                    vb[k] = 0;
+                    for (int ch = 0; ch < 3; ++ch) {
+                        gcoef[3 * k + ch] += b[k] * vraw[ch];
+                        vb[k] += coef[3 * k + ch] * vraw[ch];
+                    }
+                }
+                T vu[3] = {0, 0, 0};
+                sh_bases_vjp(sh_degree, u[0], u[1], u[2], vb, vu);
+                if (len > (T)1e-12) {
+                    T dotp = vu[0] * u[0] + vu[1] * u[1] + vu[2] * u[2];
+                    for (int i = 0; i < 3; ++i) gm[i] += (vu[i] - u[i] * dotp) / len;
+                } else {
+                    for (int i = 0; i < 3; ++i) gm[i] += vu[i] / n;
+                }
+            }
+            // conic (inverse of blurred S) -> S
+            T va = v_conics[3 * e], vbc = v_conics[3 * e + 1], vc = v_conics[3 * e + 2];
+            T inv_det = 1 / o.det;
+            T P[2][2] = {{o.S[1][1] * inv_det, -o.S[0][1] * inv_det}, {-o.S[1][0] * inv_det, o.S[0][0] * inv_det}};
+            T G[2][2] = {{va, vbc * (T)0.5}, {vbc * (T)0.5, vc}};
+            T PG[2][2], VS[2][2];
+            for (int i = 0; i < 2; ++i)
+                for (int j = 0; j < 2; ++j) PG[i][j] = P[i][0] * G[0][j] + P[i][1] * G[1][j];
+            for (int i = 0; i < 2; ++i)
+                for (int j = 0; j < 2; ++j) VS[i][j] = -(PG[i][0] * P[0][j] + PG[i][1] * P[1][j]);
+            // effective opacity = opacity * compensation
+            T vo_eff = v_opac_eff[e];
+            go += vo_eff * o.comp;
+            if (antialiased && o.comp > 0) {
+                T vcomp = opacities[g] * vo_eff;
+                T f = vcomp / (2 * o.comp);
+                T a0 = f / o.det, a1 = f * o.det0 / (o.det * o.det);
+                VS[0][0] += a0 * o.S0[1][1] - a1 * o.S[1][1];
+                VS[1][1] += a0 * o.S0[0][0] - a1 * o.S[0][0];
+                VS[0][1] += -a0 * o.S0[1][0] + a1 * o.S[1][0];
+                VS[1][0] += -a0 * o.S0[0][1] + a1 * o.S[0][1];
+            }
+            // S0 = J covc J^T
+            T Vcovc[3][3], VJ[2][3];
+            {
+                T VSJ[2][3];
+                for (int i = 0; i < 2; ++i)
+                    for (int j = 0; j < 3; ++j) VSJ[i][j] = VS[i][0] * o.J[0][j] + VS[i][1] * o.J[1][j];
+                for (int i = 0; i < 3; ++i)
+                    for (int j = 0; j < 3; ++j) Vcovc[i][j] = o.J[0][i] * VSJ[0][j] + o.J[1][i] * VSJ[1][j];
+                for (int i = 0; i < 2; ++i)
+                    for (int j = 0; j < 3; ++j)
+                        VJ[i][j] = 2 * (VSJ[i][0] * o.covc[0][j] + VSJ[i][1] * o.covc[1][j] + VSJ[i][2] * o.covc[2][j]);
+            }
+            T x = o.p[0], y = o.p[1], z = o.p[2];
+            T rz = 1 / z, rz2 = rz * rz, rz3 = rz2 * rz;
+            T vp[3] = {0, 0, 0};
+            T vmx = v_means2d[2 * e], vmy = v_means2d[2 * e + 1];
+            vp[0] += cam.fx * rz * vmx;
+            vp[1] += cam.fy * rz * vmy;
+            vp[2] += -(cam.fx * x * vmx + cam.fy * y * vmy) * rz2;
+            vp[2] += v_depths[e];
+            if (!o.clamp_x) vp[0] += -cam.fx * rz2 * VJ[0][2];
+            else vp[2] += -cam.fx * rz3 * VJ[0][2] * o.tx;
+            if (!o.clamp_y) vp[1] += -cam.fy * rz2 * VJ[1][2];
+            else vp[2] += -cam.fy * rz3 * VJ[1][2] * o.ty;
+            vp[2] += -cam.fx * rz2 * VJ[0][0] - cam.fy * rz2 * VJ[1][1] + 2 * cam.fx * o.tx * rz3 * VJ[0][2] +
+                     2 * cam.fy * o.ty * rz3 * VJ[1][2];
+            for (int i = 0; i < 3; ++i) gm[i] += cam.R[0][i] * vp[0] + cam.R[1][i] * vp[1] + cam.R[2][i] * vp[2];
+            // covc = Rc cov3 Rc^T  ->  Vcov3 = Rc^T Vcovc Rc
+            T tmp[3][3], Vcov[3][3];
+            for (int i = 0; i < 3; ++i)
+                for (int j = 0; j < 3; ++j)
+                    tmp[i][j] = cam.R[0][i] * Vcovc[0][j] + cam.R[1][i] * Vcovc[1][j] + cam.R[2][i] * Vcovc[2][j];
+            for (int i = 0; i < 3; ++i)
+                for (int j = 0; j < 3; ++j)
+                    Vcov[i][j] = tmp[i][0] * cam.R[0][j] + tmp[i][1] * cam.R[1][j] + tmp[i][2] * cam.R[2][j];
+            // cov3 = M M^T, M = R diag(s)
+            T VM[3][3];
+            for (int i = 0; i < 3; ++i)
+                for (int j = 0; j < 3; ++j)
+                    VM[i][j] = (Vcov[i][0] + Vcov[0][i]) * o.M[0][j] + (Vcov[i][1] + Vcov[1][i]) * o.M[1][j] +
+                               (Vcov[i][2] + Vcov[2][i]) * o.M[2][j];
+            const T* s = scales + 3 * g;
+            T VR[3][3];
+            for (int i = 0; i < 3; ++i)
+                for (int j = 0; j < 3; ++j) VR[i][j] = VM[i][j] * s[j];
+            for (int j = 0; j < 3; ++j) gs[j] += VM[0][j] * o.R[0][j] + VM[1][j] * o.R[1][j] + VM[2][j] * o.R[2][j];
+            T w = o.qn[0], qx = o.qn[1], qy = o.qn[2], qz = o.qn[3];
+            T vq[4];
+            vq[0] = 2 * (-qz * VR[0][1] + qy * VR[0][2] + qz * VR[1][0] - qx * VR[1][2] - qy * VR[2][0] + qx * VR[2][1]);
+            vq[1] = 2 * (qy * VR[0][1] + qz * VR[0][2] + qy * VR[1][0] - w * VR[1][2] + qz * VR[2][0] + w * VR[2][1]) -
+                    4 * qx * (VR[1][1] + VR[2][2]);
+            vq[2] = 2 * (qx * VR[0][1] + w * VR[0][2] + qx * VR[1][0] + qz * VR[1][2] - w * VR[2][0] + qz * VR[2][1]) -
+                    4 * qy * (VR[0][0] + VR[2][2]);
+            vq[3] = 2 * (-w * VR[0][1] + qx * VR[0][2] + w * VR[1][0] + qy * VR[1][2] + qx * VR[2][0] + qy * VR[2][1]) -
+                    4 * qz * (VR[0][0] + VR[1][1]);
+            if (o.qnorm > (T)1e-12) {
+                T dotq = vq[0] * o.qn[0] + vq[1] * o.qn[1] + vq[2] * o.qn[2] + vq[3] * o.qn[3];
+                for (int i = 0; i < 4; ++i) gq[i] += (vq[i] - o.qn[i] * dotq) / o.qnorm;
+            } else {
+                for (int i = 0; i < 4; ++i) gq[i] += vq[i] / (T)1e-12;
+            }
+        }
+        for (int i = 0; i < 3; ++i) g_means[3 * g + i] = gm[i];
+        for (int i = 0; i < 4; ++i) g_quats[4 * g + i] = gq[i];
+        for (int i = 0; i < 3; ++i) g_scales[3 * g + i] = gs[i];
+        g_opacities[g] = go;
+    }
+}
+
+// ------------------------------------------------------------------------------------------
+// tile binning: entries (camera, Gaussian) with radii > 0, per-tile lists in depth order
+// ------------------------------------------------------------------------------------------
+struct TileGrid {
+    int width, height, tiles_x, tiles_y;
+    int64_t per_camera() const { return (int64_t)tiles_x * tiles_y; }
+};
+
+template <typename T>
+inline bool tile_rect(const TileGrid& grid, const T* means2d, const int32_t* radii, int64_t e, int& x0, int& x1,
+                      int& y0, int& y1) {
+    int rx = radii[2 * e], ry = radii[2 * e + 1];
+    if (rx <= 0 && ry <= 0) return false;
+    T mx = means2d[2 * e], my = means2d[2 * e + 1];
+    x0 = std::min(std::max((int)std::floor((mx - rx) / TILE), 0), grid.tiles_x);
+    x1 = std::min(std::max((int)std::ceil((mx + rx) / TILE), 0), grid.tiles_x);
+    y0 = std::min(std::max((int)std::floor((my - ry) / TILE), 0), grid.tiles_y);
+    y1 = std::min(std::max((int)std::ceil((my + ry) / TILE), 0), grid.tiles_y);
+    return x1 > x0 && y1 > y0;
+}
+
+inline int entry_camera(const int32_t* camera_ids, int64_t e, int64_t n_dense) {
+    return camera_ids ? camera_ids[e] : (int)(e / n_dense);
+}
+
+template <typename T>
+int64_t bin_count(int64_t M, int64_t n_dense, const int32_t* camera_ids, const T* means2d, const int32_t* radii,
+                  int C, int width, int height, int64_t* tile_counts) {
+    TileGrid grid{width, height, (width + TILE - 1) / TILE, (height + TILE - 1) / TILE};
+    int64_t total = 0;
+    std::memset(tile_counts, 0, sizeof(int64_t) * C * grid.per_camera());
+    for (int64_t e = 0; e < M; ++e) {
+        int x0, x1, y0, y1;
+        if (!tile_rect(grid, means2d, radii, e, x0, x1, y0, y1)) continue;
+        int64_t base = entry_camera(camera_ids, e, n_dense) * grid.per_camera();
+        for (int ty = y0; ty < y1; ++ty)
+            for (int tx = x0; tx < x1; ++tx) tile_counts[base + (int64_t)ty * grid.tiles_x + tx] += 1;
+        total += (int64_t)(x1 - x0) * (y1 - y0);
+    }
+    return total;
+}
+
+// tile_offsets: [C * tiles + 1] exclusive prefix sums of bin_count's counts.
+template <typename T>
+void bin_fill(int64_t M, int64_t n_dense, const int32_t* camera_ids, const T* means2d, const int32_t* radii,
+              const T* depths, int C, int width, int height, const int64_t* tile_offsets, int32_t* tile_list,
+              int nthreads) {
+    TileGrid grid{width, height, (width + TILE - 1) / TILE, (height + TILE - 1) / TILE};
+    std::vector<std::vector<int32_t>> per_cam(C);
+    for (int64_t e = 0; e < M; ++e) {
+        int x0, x1, y0, y1;
+        if (tile_rect(grid, means2d, radii, e, x0, x1, y0, y1)) per_cam[entry_camera(camera_ids, e, n_dense)].push_back((int32_t)e);
+    }
+#pragma omp parallel for schedule(dynamic, 1) num_threads(std::min(nthreads, std::max(C, 1)))
+    for (int c = 0; c < C; ++c) {
+        std::vector<int32_t>& v = per_cam[c];
+        std::sort(v.begin(), v.end(), [depths](int32_t a, int32_t b) {
+            return depths[a] < depths[b] || (depths[a] == depths[b] && a < b);
+        });
+    }
+    std::vector<int64_t> cursor(tile_offsets, tile_offsets + C * grid.per_camera());
+    for (int c = 0; c < C; ++c) {
+        int64_t base = (int64_t)c * grid.per_camera();
+        for (int32_t e : per_cam[c]) {
+            int x0, x1, y0, y1;
+            tile_rect(grid, means2d, radii, e, x0, x1, y0, y1);
+            for (int ty = y0; ty < y1; ++ty)
+                for (int tx = x0; tx < x1; ++tx) tile_list[cursor[base + (int64_t)ty * grid.tiles_x + tx]++] = e;
+        }
+    }
+}
+
+// ------------------------------------------------------------------------------------------
+// compositing
+// ------------------------------------------------------------------------------------------
+template <typename T> struct RasterArgs {
+    int C, D, width, height;
+    const int64_t* tile_offsets;
+    const int32_t* tile_list;
+    const T* means2d;
+    const T* conics;
+    const T* colors;
+    const T* opacities;
+    const int32_t* radii;
+    const T* backgrounds;  // [C, D] or null
+};
+
+// Pixel range of entry e inside the tile [tx0, tx1) x [ty0, ty1) (superset of where alpha >= 1/255).
+template <typename T>
+inline bool pixel_box(const RasterArgs<T>& a, int32_t e, int tx0, int tx1, int ty0, int ty1, int& bx0, int& bx1,
+                      int& by0, int& by1) {
+    T mx = a.means2d[2 * e], my = a.means2d[2 * e + 1];
+    int rx = a.radii[2 * e], ry = a.radii[2 * e + 1];
+    bx0 = std::max(tx0, (int)std::floor(mx - rx) - 1);
+    bx1 = std::min(tx1, (int)std::floor(mx + rx) + 1);
+    by0 = std::max(ty0, (int)std::floor(my - ry) - 1);
+    by1 = std::min(ty1, (int)std::floor(my + ry) + 1);
+    return bx1 > bx0 && by1 > by0;
+}
+
+template <typename T, int DT>
+void raster_fwd_tile(const RasterArgs<T>& a, int64_t tile, T* out_colors, T* out_alphas, T* out_trans,
+                     int32_t* out_last) {
+    const int D = DT > 0 ? DT : a.D;
+    const int tiles_x = (a.width + TILE - 1) / TILE, tiles_y = (a.height + TILE - 1) / TILE;
+    const int64_t per_cam = (int64_t)tiles_x * tiles_y;
+    const int c = (int)(tile / per_cam);
+    const int t = (int)(tile % per_cam);
+    const int tx0 = (t % tiles_x) * TILE, ty0 = (t / tiles_x) * TILE;
+    const int tx1 = std::min(tx0 + TILE, a.width), ty1 = std::min(ty0 + TILE, a.height);
+    const int npix = (tx1 - tx0) * (ty1 - ty0);
+    alignas(64) T trans[TILE_PIX];
+    alignas(64) T acc[(DT > 0 ? DT : MAX_CHANNELS) * TILE_PIX];
+    alignas(64) int32_t last[TILE_PIX];
+    alignas(64) int32_t done[TILE_PIX];
+    for (int p = 0; p < TILE_PIX; ++p) {
+        trans[p] = 1;
+        last[p] = 0;
+        done[p] = 0;
+    }
+    for (int i = 0; i < D * TILE_PIX; ++i) acc[i] = 0;
+    const int64_t start = a.tile_offsets[tile], end = a.tile_offsets[tile + 1];
+    int n_done = 0;
+    const T alpha_min = (T)ALPHA_MIN, alpha_max = (T)0.999, t_min = (T)1e-4;
+    for (int64_t i = start; i < end && n_done < npix; ++i) {
+        const int32_t e = a.tile_list[i];
+        int bx0, bx1, by0, by1;
+        if (!pixel_box(a, e, tx0, tx1, ty0, ty1, bx0, bx1, by0, by1)) continue;
+        const T mx = a.means2d[2 * e], my = a.means2d[2 * e + 1];
+        const T ca = a.conics[3 * e], cb = a.conics[3 * e + 1], cc = a.conics[3 * e + 2];
+        const T op = a.opacities[e];
+        T col[DT > 0 ? DT : MAX_CHANNELS];
+        for (int d = 0; d < D; ++d) col[d] = a.colors[(int64_t)e * D + d];
+        const int32_t k1 = (int32_t)(i - start + 1);
+        int newly_done = 0;
+        for (int py = by0; py < by1; ++py) {
+            const T dy = my - ((T)py + (T)0.5);
+            const int row = (py - ty0) * TILE - tx0;
+#pragma omp simd reduction(+ : newly_done)
+            for (int px = bx0; px < bx1; ++px) {
+                const int p = row + px;
+                const T dx = mx - ((T)px + (T)0.5);
+                const T sigma = (T)0.5 * (ca * dx * dx + cc * dy * dy) + cb * dx * dy;
+                const T alpha = std::min(alpha_max, op * exp_vec(-sigma));
+                const bool ok = (done[p] == 0) & (sigma >= 0) & (alpha >= alpha_min);
+                const T next = trans[p] * (1 - alpha);
+                const bool fin = ok & (next <= t_min);
+                const bool use = ok & !fin;
+                const T w = use ? alpha * trans[p] : (T)0;
+                for (int d = 0; d < D; ++d) acc[d * TILE_PIX + p] += w * col[d];
+                trans[p] = use ? next : trans[p];
+                last[p] = use ? k1 : last[p];
+                done[p] = fin ? 1 : done[p];
+                newly_done += fin ? 1 : 0;
+            }
+        }
+        n_done += newly_done;
+    }
+    const T* bg = a.backgrounds ? a.backgrounds + (int64_t)c * D : nullptr;
+    for (int py = ty0; py < ty1; ++py) {
+        for (int px = tx0; px < tx1; ++px) {
+            const int p = (py - ty0) * TILE + (px - tx0);
+            const int64_t pix = ((int64_t)c * a.height + py) * a.width + px;
+            for (int d = 0; d < D; ++d) out_colors[pix * D + d] = acc[d * TILE_PIX + p] + (bg ? trans[p] * bg[d] : (T)0);
+            out_alphas[pix] = 1 - trans[p];
+            out_trans[pix] = trans[p];
+            out_last[pix] = last[p];
+        }
+    }
+}
+
+template <typename T, int DT>
+void raster_bwd_tile(const RasterArgs<T>& a, int64_t tile, const T* v_colors, const T* v_alphas, const T* trans_final,
+                     const int32_t* lasts, int stride, bool absgrad, T* isect_grads) {
+    const int D = DT > 0 ? DT : a.D;
+    const int tiles_x = (a.width + TILE - 1) / TILE, tiles_y = (a.height + TILE - 1) / TILE;
+    const int64_t per_cam = (int64_t)tiles_x * tiles_y;
+    const int c = (int)(tile / per_cam);
+    const int t = (int)(tile % per_cam);
+    const int tx0 = (t % tiles_x) * TILE, ty0 = (t / tiles_x) * TILE;
+    const int tx1 = std::min(tx0 + TILE, a.width), ty1 = std::min(ty0 + TILE, a.height);
+    const int64_t start = a.tile_offsets[tile], end = a.tile_offsets[tile + 1];
+    if (end == start) return;
+    alignas(64) T trans[TILE_PIX];     // transmittance behind the current entry
+    alignas(64) T tail[TILE_PIX];      // T_final * (dA - bg . dC)
+    alignas(64) int32_t last[TILE_PIX];
+    alignas(64) T dC[(DT > 0 ? DT : MAX_CHANNELS) * TILE_PIX];
+    alignas(64) T behind[(DT > 0 ? DT : MAX_CHANNELS) * TILE_PIX];  // colour accumulated behind
+    const T* bg = a.backgrounds ? a.backgrounds + (int64_t)c * D : nullptr;
+    int max_last = 0;
+    for (int p = 0; p < TILE_PIX; ++p) {
+        trans[p] = 1;
+        tail[p] = 0;
+        last[p] = 0;
+    }
+    for (int i = 0; i < D * TILE_PIX; ++i) dC[i] = behind[i] = 0;
+    for (int py = ty0; py < ty1; ++py) {
+        for (int px = tx0; px < tx1; ++px) {
+            const int p = (py - ty0) * TILE + (px - tx0);
+            const int64_t pix = ((int64_t)c * a.height + py) * a.width + px;
+            T bgdot = 0;
+            for (int d = 0; d < D; ++d) {
+                dC[d * TILE_PIX + p] = v_colors[pix * D + d];
+                if (bg) bgdot += bg[d] * v_colors[pix * D + d];
+            }
+            trans[p] = trans_final[pix];
+            tail[p] = trans_final[pix] * (v_alphas[pix] - bgdot);
+            last[p] = lasts[pix];
+            max_last = std::max(max_last, (int)last[p]);
+        }
+    }
+    const T alpha_min = (T)ALPHA_MIN, alpha_max = (T)0.999;
+    for (int64_t i = start + max_last - 1; i >= start; --i) {
+        const int32_t e = a.tile_list[i];
+        T* out = isect_grads + i * stride;
+        for (int s = 0; s < stride; ++s) out[s] = 0;
+        int bx0, bx1, by0, by1;
+        if (!pixel_box(a, e, tx0, tx1, ty0, ty1, bx0, bx1, by0, by1)) continue;
+        const T mx = a.means2d[2 * e], my = a.means2d[2 * e + 1];
+        const T ca = a.conics[3 * e], cb = a.conics[3 * e + 1], cc = a.conics[3 * e + 2];
+        const T op = a.opacities[e];
+        T col[DT > 0 ? DT : MAX_CHANNELS];
+        for (int d = 0; d < D; ++d) col[d] = a.colors[(int64_t)e * D + d];
+        const int32_t k = (int32_t)(i - start);
+        T g_mx = 0, g_my = 0, g_a = 0, g_b = 0, g_c = 0, g_o = 0, g_ax = 0, g_ay = 0;
+        T g_col[DT > 0 ? DT : MAX_CHANNELS];
+        for (int d = 0; d < D; ++d) g_col[d] = 0;
+        for (int py = by0; py < by1; ++py) {
+            const T dy = my - ((T)py + (T)0.5);
+            const int row = (py - ty0) * TILE - tx0;
+            for (int px = bx0; px < bx1; ++px) {
+                const int p = row + px;
+                if (k >= last[p]) continue;
+                const T dx = mx - ((T)px + (T)0.5);
+                const T sigma = (T)0.5 * (ca * dx * dx + cc * dy * dy) + cb * dx * dy;
+                const T ex = exp_vec(-sigma);
+                const T vis = op * ex;
+                const T alpha = std::min(alpha_max, vis);
+                if (!(sigma >= 0) || !(alpha >= alpha_min)) continue;
+                const T ra = 1 / (1 - alpha);
+                const T t_front = trans[p] * ra;
+                const T w = alpha * t_front;
+                T v_alpha = tail[p] * ra;
+                for (int d = 0; d < D; ++d) {
+                    const T dc = dC[d * TILE_PIX + p];
+                    g_col[d] += w * dc;
+                    v_alpha += (col[d] * t_front - behind[d * TILE_PIX + p] * ra) * dc;
+                    behind[d * TILE_PIX + p] += col[d] * w;
+                }
+                trans[p] = t_front;
+                if (vis <= alpha_max) {
+                    const T v_sigma = -vis * v_alpha;
+                    g_o += ex * v_alpha;
+                    g_a += (T)0.5 * v_sigma * dx * dx;
+                    g_b += v_sigma * dx * dy;
+                    g_c += (T)0.5 * v_sigma * dy * dy;
+                    const T gx = v_sigma * (ca * dx + cb * dy), gy = v_sigma * (cb * dx + cc * dy);
+                    g_mx += gx;
+                    g_my += gy;
+                    g_ax += std::abs(gx);
+                    g_ay += std::abs(gy);
+                }
+            }
+        }
+        out[0] = g_mx;
+        out[1] = g_my;
+        out[2] = g_a;
+        out[3] = g_b;
+        out[4] = g_c;
+        out[5] = g_o;
+        for (int d = 0; d < D; ++d) out[6 + d] = g_col[d];
+        if (absgrad) {
+            out[6 + D] = g_ax;
+            out[7 + D] = g_ay;
+        }
+    }
+}
+
+template <typename T, int DT>
+void raster_fwd_all(const RasterArgs<T>& a, int nthreads, T* out_colors, T* out_alphas, T* out_trans,
+                    int32_t* out_last) {
+    const int64_t n_tiles = (int64_t)a.C * ((a.width + TILE - 1) / TILE) * ((a.height + TILE - 1) / TILE);
+#pragma omp parallel for schedule(dynamic, 1) num_threads(nthreads)
+    for (int64_t tile = 0; tile < n_tiles; ++tile) raster_fwd_tile<T, DT>(a, tile, out_colors, out_alphas, out_trans, out_last);
+}
+
+template <typename T, int DT>
+void raster_bwd_all(const RasterArgs<T>& a, int nthreads, const T* v_colors, const T* v_alphas, const T* trans_final,
+                    const int32_t* lasts, int stride, bool absgrad, T* isect_grads) {
+    const int64_t n_tiles = (int64_t)a.C * ((a.width + TILE - 1) / TILE) * ((a.height + TILE - 1) / TILE);
+#pragma omp parallel for schedule(dynamic, 1) num_threads(nthreads)
+    for (int64_t tile = 0; tile < n_tiles; ++tile)
+        raster_bwd_tile<T, DT>(a, tile, v_colors, v_alphas, trans_final, lasts, stride, absgrad, isect_grads);
+}
+
+template <typename T>
+void raster_fwd(const RasterArgs<T>& a, int nthreads, T* out_colors, T* out_alphas, T* out_trans, int32_t* out_last) {
+    switch (a.D) {
+        case 1: raster_fwd_all<T, 1>(a, nthreads, out_colors, out_alphas, out_trans, out_last); break;
+        case 3: raster_fwd_all<T, 3>(a, nthreads, out_colors, out_alphas, out_trans, out_last); break;
+        case 4: raster_fwd_all<T, 4>(a, nthreads, out_colors, out_alphas, out_trans, out_last); break;
+        default: raster_fwd_all<T, 0>(a, nthreads, out_colors, out_alphas, out_trans, out_last);
+    }
+}
+
+// Backward: per-intersection gradients (no atomics), then a sequential, ordered sum per entry.
+template <typename T>
+void raster_bwd(const RasterArgs<T>& a, int nthreads, int64_t n_isect, const T* v_colors, const T* v_alphas,
+                const T* trans_final, const int32_t* lasts, int absgrad, T* isect_grads, T* v_means2d, T* v_conics,
+                T* v_opacities, T* v_feats, T* v_abs) {
+    const int D = a.D;
+    const int stride = 6 + D + (absgrad ? 2 : 0);
+    // entries never reached by a pixel keep zero rows
+    std::memset(isect_grads, 0, sizeof(T) * n_isect * stride);
+    switch (D) {
+        case 1: raster_bwd_all<T, 1>(a, nthreads, v_colors, v_alphas, trans_final, lasts, stride, absgrad, isect_grads); break;
+        case 3: raster_bwd_all<T, 3>(a, nthreads, v_colors, v_alphas, trans_final, lasts, stride, absgrad, isect_grads); break;
+        case 4: raster_bwd_all<T, 4>(a, nthreads, v_colors, v_alphas, trans_final, lasts, stride, absgrad, isect_grads); break;
+        default: raster_bwd_all<T, 0>(a, nthreads, v_colors, v_alphas, trans_final, lasts, stride, absgrad, isect_grads);
+    }
+    for (int64_t i = 0; i < n_isect; ++i) {
+        const int64_t e = a.tile_list[i];
+        const T* g = isect_grads + i * stride;
+        v_means2d[2 * e] += g[0];
+        v_means2d[2 * e + 1] += g[1];
+        v_conics[3 * e] += g[2];
+        v_conics[3 * e + 1] += g[3];
+        v_conics[3 * e + 2] += g[4];
+        v_opacities[e] += g[5];
+        for (int d = 0; d < D; ++d) v_feats[e * D + d] += g[6 + d];
+        if (absgrad) {
+            v_abs[2 * e] += g[6 + D];
+            v_abs[2 * e + 1] += g[7 + D];
+        }
+    }
+}
+
+}  // namespace edgs
+
+// ------------------------------------------------------------------------------------------
+// C ABI
+// ------------------------------------------------------------------------------------------
+#define EDGS_EXPORT_ALL(T, SUF)                                                                                      \
+    extern "C" void edgs_project_fwd_##SUF(int N, int C, const T* means, const T* quats, const T* scales,           \
+                                           const T* opacities, const T* sh, int K, int sh_degree,                   \
+                                           int64_t sh_cam_stride, const T* viewmats, const T* Ks, int width,        \
+                                           int height, T eps2d, T near_plane, T far_plane, T radius_clip,           \
+                                           int antialiased, int nthreads, int32_t* radii, T* means2d, T* depths,    \
+                                           T* conics, T* opac_eff, T* colors) {                                     \
+        edgs::project_fwd<T>(N, C, means, quats, scales, opacities, sh, K, sh_degree, sh_cam_stride, viewmats, Ks, \
+                             width, height, eps2d, near_plane, far_plane, radius_clip, antialiased, nthreads,       \
+                             radii, means2d, depths, conics, opac_eff, colors);                                     \
+    }                                                                                                                \
+    extern "C" void edgs_project_bwd_##SUF(                                                                         \
+        int N, int C, const T* means, const T* quats, const T* scales, const T* opacities, const T* sh, int K,      \
+        int sh_degree, int64_t sh_cam_stride, const T* viewmats, const T* Ks, int width, int height, T eps2d,       \
+        T near_plane, T far_plane, T radius_clip, int antialiased, int nthreads, const int32_t* radii,              \
+        const T* v_means2d, const T* v_depths, const T* v_conics, const T* v_opac_eff, const T* v_colors,           \
+        T* g_means, T* g_quats, T* g_scales, T* g_opacities, T* g_sh) {                                             \
+        edgs::project_bwd<T>(N, C, means, quats, scales, opacities, sh, K, sh_degree, sh_cam_stride, viewmats, Ks, \
+                             width, height, eps2d, near_plane, far_plane, radius_clip, antialiased, nthreads,       \
+                             radii, v_means2d, v_depths, v_conics, v_opac_eff, v_colors, g_means, g_quats,          \
+                             g_scales, g_opacities, g_sh);                                                          \
+    }                                                                                                                \
+    extern "C" int64_t edgs_bin_count_##SUF(int64_t M, int64_t n_dense, const int32_t* camera_ids,                  \
+                                            const T* means2d, const int32_t* radii, int C, int width, int height,   \
+                                            int64_t* tile_counts) {                                                 \
+        return edgs::bin_count<T>(M, n_dense, camera_ids, means2d, radii, C, width, height, tile_counts);           \
+    }                                                                                                                \
+    extern "C" void edgs_bin_fill_##SUF(int64_t M, int64_t n_dense, const int32_t* camera_ids, const T* means2d,    \
+                                        const int32_t* radii, const T* depths, int C, int width, int height,        \
+                                        const int64_t* tile_offsets, int32_t* tile_list, int nthreads) {            \
+        edgs::bin_fill<T>(M, n_dense, camera_ids, means2d, radii, depths, C, width, height, tile_offsets,          \
+                          tile_list, nthreads);                                                                     \
+    }                                                                                                                \
+    extern "C" void edgs_raster_fwd_##SUF(int C, int D, int width, int height, const int64_t* tile_offsets,         \
+                                          const int32_t* tile_list, const T* means2d, const T* conics,              \
+                                          const T* colors, const T* opacities, const int32_t* radii,                \
+                                          const T* backgrounds, int nthreads, T* out_colors, T* out_alphas,         \
+                                          T* out_trans, int32_t* out_last) {                                        \
+        edgs::RasterArgs<T> a{C, D, width, height, tile_offsets, tile_list, means2d, conics, colors, opacities,    \
+                              radii, backgrounds};                                                                  \
+        edgs::raster_fwd<T>(a, nthreads, out_colors, out_alphas, out_trans, out_last);                              \
+    }                                                                                                                \
+    extern "C" void edgs_raster_bwd_##SUF(                                                                          \
+        int C, int D, int width, int height, const int64_t* tile_offsets, const int32_t* tile_list,                 \
+        const T* means2d, const T* conics, const T* colors, const T* opacities, const int32_t* radii,               \
+        const T* backgrounds, int nthreads, int64_t n_isect, const T* v_colors, const T* v_alphas,                  \
+        const T* trans_final, const int32_t* lasts, int absgrad, T* isect_grads, T* v_means2d, T* v_conics,         \
+        T* v_opacities, T* v_feats, T* v_abs) {                                                                     \
+        edgs::RasterArgs<T> a{C, D, width, height, tile_offsets, tile_list, means2d, conics, colors, opacities,    \
+                              radii, backgrounds};                                                                  \
+        edgs::raster_bwd<T>(a, nthreads, n_isect, v_colors, v_alphas, trans_final, lasts, absgrad, isect_grads,    \
+                            v_means2d, v_conics, v_opacities, v_feats, v_abs);                                      \
+    }
+
+EDGS_EXPORT_ALL(float, f32)
+EDGS_EXPORT_ALL(double, f64)

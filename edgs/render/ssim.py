@@ -1,0 +1,94 @@
+"""Fused SSIM / D-SSIM for training losses (CPU kernel with a hand-written backward).
+
+SSIM as in 3DGS: 11x11 Gaussian window (sigma 1.5), zero "same" padding, C1 = 0.01^2,
+C2 = 0.03^2, averaged over every pixel and channel. Images are [B,C,H,W] or [C,H,W]
+(any leading shape; the last two axes are H, W), values nominally in [0, 1].
+The gradient flows to img1 only (img2 is the target). CUDA tensors and CPUs without
+the compiled kernels use a conv2d implementation (`ssim_conv2d`).
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+
+from edgs.render import cpu
+
+WINDOW = 11
+SIGMA = 1.5
+C1 = 0.01**2
+C2 = 0.03**2
+
+
+def gaussian_window(dtype=torch.float32, device=None) -> torch.Tensor:
+    """The normalised 1D window, [11]."""
+    x = torch.arange(WINDOW, dtype=torch.float64) - WINDOW // 2
+    g = torch.exp(-(x**2) / (2 * SIGMA**2))
+    return (g / g.sum()).to(dtype=dtype, device=device)
+
+
+def ssim_conv2d(img1: torch.Tensor, img2: torch.Tensor) -> torch.Tensor:
+    """Straightforward mean SSIM with a depthwise 11x11 conv2d (autograd for both inputs)."""
+    shape = img1.shape
+    x = img1.reshape(-1, 1, shape[-2], shape[-1])
+    y = img2.reshape(-1, 1, shape[-2], shape[-1])
+    g = gaussian_window(img1.dtype, img1.device)
+    w = (g[:, None] * g[None, :])[None, None]
+    pad = WINDOW // 2
+
+    def filt(t):
+        return F.conv2d(t, w, padding=pad)
+
+    mu1, mu2 = filt(x), filt(y)
+    s11 = filt(x * x) - mu1 * mu1
+    s22 = filt(y * y) - mu2 * mu2
+    s12 = filt(x * y) - mu1 * mu2
+    ssim_map = ((2 * mu1 * mu2 + C1) * (2 * s12 + C2)) / ((mu1 * mu1 + mu2 * mu2 + C1) * (s11 + s22 + C2))
+    return ssim_map.mean()
+
+
+class _FusedSSIM(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, img1, img2):
+        dtype = img1.dtype
+        H, W = img1.shape[-2], img1.shape[-1]
+        P = max(1, math.prod(img1.shape[:-2]))
+        x = img1.detach().contiguous()
+        y = img2.detach().to(dtype).contiguous()
+        n = P * H * W
+        partials = torch.empty(3 * n, dtype=dtype)
+        scratch = torch.empty(5 * n, dtype=dtype)
+        total = cpu.kernel("ssim_fwd", dtype)(P, H, W, cpu.ptr(x), cpu.ptr(y), cpu.ptr(partials), cpu.ptr(scratch),
+                                              cpu.n_threads())
+        ctx.save_for_backward(x, y, partials)
+        ctx.dims = (P, H, W)
+        return torch.tensor(total / n, dtype=dtype)
+
+    @staticmethod
+    def backward(ctx, grad_out):
+        x, y, partials = ctx.saved_tensors
+        P, H, W = ctx.dims
+        n = P * H * W
+        scratch = torch.empty(3 * n, dtype=x.dtype)
+        grad = torch.empty_like(x)
+        scale = float(grad_out) / n
+        cpu.kernel("ssim_bwd", x.dtype)(P, H, W, cpu.ptr(x), cpu.ptr(y), cpu.ptr(partials), scale, cpu.ptr(scratch),
+                                        cpu.ptr(grad), cpu.n_threads())
+        return grad, None
+
+
+def fused_ssim(img1: torch.Tensor, img2: torch.Tensor) -> torch.Tensor:
+    """Mean SSIM of img1 against img2 (scalar tensor; loss = 1 - fused_ssim). Gradient to img1 only."""
+    if img1.shape != img2.shape:
+        raise ValueError(f"fused_ssim: shapes differ: {tuple(img1.shape)} vs {tuple(img2.shape)}")
+    if img1.dim() < 2:
+        raise ValueError(f"fused_ssim: need images [..., H, W], got {tuple(img1.shape)}")
+    if img1.is_cuda or img1.dtype not in (torch.float32, torch.float64) or not cpu.available():
+        return ssim_conv2d(img1, img2.detach())
+    return _FusedSSIM.apply(img1, img2)
+
+
+def dssim(img1: torch.Tensor, img2: torch.Tensor) -> torch.Tensor:
+    """D-SSIM loss 1 - SSIM (what the 3DGS loss weights by lambda = 0.2)."""
+    return 1.0 - fused_ssim(img1, img2)

@@ -1,0 +1,513 @@
+"""Structure from motion with pycolmap: photos or a video in, a COLMAP scene out.
+
+The output folder is the layout `edgs.scene.load_scene` reads as a COLMAP scene:
+
+    SCENE/images/<name>        undistorted images (pinhole cameras)
+    SCENE/sparse/0/*.bin       cameras, images, points3D (+ rigs, frames in COLMAP 4)
+    SCENE/sfm_report.json      what was registered and how well
+
+Everything heavy is pycolmap's: SIFT extraction, matching (exhaustive or sequential),
+incremental mapping, undistortion and, for scenes with known poses, triangulation with
+the poses held fixed. This module only picks options, maps ids by image name, checks the
+inputs, writes atomically and reports.
+
+Pixel conventions: COLMAP and edgs both put the centre of the top-left pixel at (0.5, 0.5),
+so intrinsics pass through unchanged.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from edgs.errors import SceneError
+
+IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+
+
+@dataclass
+class SfmConfig:
+    """Options of the SfM stage (defaults suit photos of a few hundred pixels to a few thousand).
+
+    Attributes:
+        max_image_size: longest side (pixels) SIFT sees; larger images are downscaled for
+            extraction only (keypoints are mapped back to full resolution by COLMAP).
+        max_num_features: SIFT features per image.
+        domain_size_pooling: DSP-SIFT (better on low texture, ~3x slower extraction).
+        peak_threshold: SIFT contrast threshold (lower -> more features on weak texture).
+        matcher: "auto" (exhaustive up to `exhaustive_max_images`, else sequential),
+            "exhaustive" or "sequential" (for ordered frames, e.g. a video).
+        sequential_overlap: neighbours matched per frame by the sequential matcher.
+        exhaustive_max_images: "auto" switches to sequential above this many images.
+        camera_model: COLMAP model fitted during mapping (SIMPLE_RADIAL, OPENCV, PINHOLE...).
+        camera_params: known intrinsics in that model's COLMAP order, comma separated
+            (e.g. "fx,fy,cx,cy" for PINHOLE); empty: estimated from the images.
+        refine_principal_point: let bundle adjustment move the principal point (COLMAP
+            keeps it at the image centre by default; refine it when it is known to be off
+            and the views are many and well spread).
+        refine_intrinsics: refine focal length and distortion in bundle adjustment.
+        single_camera: share one camera among all images (a video, one phone) when
+            they all have the same size.
+        min_registered: fewer registered images than this is an error.
+        num_threads: threads for pycolmap (-1: all cores).
+        seed: random seed for RANSAC and mapping (reproducible runs).
+    """
+
+    max_image_size: int = 1600
+    max_num_features: int = 8192
+    domain_size_pooling: bool = False
+    peak_threshold: float = 0.0066667
+    matcher: str = "auto"
+    sequential_overlap: int = 10
+    exhaustive_max_images: int = 120
+    camera_model: str = "SIMPLE_RADIAL"
+    camera_params: str = ""
+    refine_principal_point: bool = False
+    refine_intrinsics: bool = True
+    single_camera: bool = True
+    min_registered: int = 3
+    num_threads: int = -1
+    seed: int = 0
+
+
+@dataclass
+class SfmReport:
+    """What the SfM stage did; written to SCENE/sfm_report.json."""
+
+    input: str
+    mode: str  # "images" | "video" | "known_poses"
+    matcher: str
+    num_images: int
+    num_registered: int
+    registered_fraction: float
+    mean_reprojection_error_px: float
+    num_points3d: int
+    mean_track_length: float
+    seconds: float
+    unregistered: list[str] = field(default_factory=list)
+    video: dict | None = None
+
+    def summary(self) -> str:
+        lines = [
+            f"SfM ({self.mode}, {self.matcher} matching) on {self.input}",
+            f"  registered images : {self.num_registered} / {self.num_images} ({100 * self.registered_fraction:.0f} %)",
+            f"  3D points         : {self.num_points3d} (mean track length {self.mean_track_length:.2f})",
+            f"  mean reproj. error: {self.mean_reprojection_error_px:.3f} px",
+            f"  time              : {self.seconds:.1f} s",
+        ]
+        if self.video:
+            lines.insert(1, f"  video frames      : {self.video['selected']} picked from {self.video['num_frames']}")
+        if self.unregistered:
+            shown = ", ".join(self.unregistered[:8]) + (" ..." if len(self.unregistered) > 8 else "")
+            lines.append(f"  not registered    : {shown}")
+        return "\n".join(lines)
+
+    def write(self, path: Path) -> None:
+        _write_text_atomic(path, json.dumps(asdict(self), indent=2))
+
+
+# ----------------------------------------------------------------------------- inputs
+def list_images(folder: str | Path) -> list[str]:
+    """Image file names (relative, sorted) in `folder`, searched recursively.
+
+    Raises SceneError when the folder does not exist or holds no images.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise SceneError(f"{folder}: not a folder of images")
+    names = sorted(
+        p.relative_to(folder).as_posix()
+        for p in folder.rglob("*")
+        if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS and not p.name.startswith(".")
+    )
+    if not names:
+        raise SceneError(f"{folder}: no images found (looked for {', '.join(IMAGE_EXTENSIONS)})")
+    return names
+
+
+def check_images(folder: Path, names: list[str]) -> list[tuple[int, int]]:
+    """Decode every image once; return their (width, height). SceneError names a bad file."""
+    import cv2
+
+    sizes = []
+    for name in names:
+        path = folder / name
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if img is None or img.size == 0:
+            raise SceneError(f"{path}: cannot read this image (corrupt or not an image)")
+        sizes.append((int(img.shape[1]), int(img.shape[0])))
+    return sizes
+
+
+# ----------------------------------------------------------------------------- pycolmap helpers
+def _pycolmap():
+    import pycolmap
+
+    return pycolmap
+
+
+def _extraction_options(config: SfmConfig):
+    pycolmap = _pycolmap()
+    options = pycolmap.FeatureExtractionOptions()
+    options.max_image_size = int(config.max_image_size)
+    options.num_threads = int(config.num_threads)
+    options.use_gpu = False
+    options.sift.max_num_features = int(config.max_num_features)
+    options.sift.domain_size_pooling = bool(config.domain_size_pooling)
+    options.sift.peak_threshold = float(config.peak_threshold)
+    if config.domain_size_pooling:  # COLMAP: DSP needs the upright, non-affine detector
+        options.sift.estimate_affine_shape = False
+    return options
+
+
+def _matching_options(config: SfmConfig):
+    pycolmap = _pycolmap()
+    options = pycolmap.FeatureMatchingOptions()
+    options.num_threads = int(config.num_threads)
+    options.use_gpu = False
+    verification = pycolmap.TwoViewGeometryOptions()
+    verification.ransac.random_seed = int(config.seed)
+    return options, verification
+
+
+def _match(database: Path, config: SfmConfig, matcher: str) -> None:
+    pycolmap = _pycolmap()
+    matching, verification = _matching_options(config)
+    if matcher == "sequential":
+        pairing = pycolmap.SequentialPairingOptions()
+        pairing.overlap = int(config.sequential_overlap)
+        pairing.loop_detection = False  # needs a vocabulary tree file
+        pycolmap.match_sequential(
+            database, matching_options=matching, pairing_options=pairing,
+            verification_options=verification, device=pycolmap.Device.cpu,
+        )
+    else:
+        pycolmap.match_exhaustive(
+            database, matching_options=matching, verification_options=verification, device=pycolmap.Device.cpu
+        )
+
+
+def _choose_matcher(config: SfmConfig, n_images: int, ordered: bool) -> str:
+    if config.matcher in ("exhaustive", "sequential"):
+        return config.matcher
+    if config.matcher != "auto":
+        raise SceneError(f"unknown matcher '{config.matcher}' (auto, exhaustive, sequential)")
+    if ordered and n_images > 30:
+        return "sequential"
+    return "exhaustive" if n_images <= config.exhaustive_max_images else "sequential"
+
+
+def _quiet_pycolmap() -> None:
+    """pycolmap logs every step at INFO through glog; keep warnings and errors only."""
+    pycolmap = _pycolmap()
+    try:
+        pycolmap.logging.minloglevel = 1  # WARNING
+    except Exception:  # older/newer bindings without the attribute: keep their default
+        pass
+
+
+def reconstruction_stats(reconstruction) -> dict:
+    """Registered image names, mean reprojection error (px), points and track length."""
+    names = sorted(reconstruction.images[i].name for i in reconstruction.reg_image_ids())
+    n_points = reconstruction.num_points3D()
+    return {
+        "registered": names,
+        "mean_reprojection_error_px": float(reconstruction.compute_mean_reprojection_error()) if n_points else float("nan"),
+        "num_points3d": int(n_points),
+        "mean_track_length": float(reconstruction.compute_mean_track_length()) if n_points else 0.0,
+    }
+
+
+# ----------------------------------------------------------------------------- SfM from images
+def run_sfm(
+    image_dir: str | Path,
+    out_dir: str | Path,
+    config: SfmConfig | None = None,
+    *,
+    ordered: bool = False,
+    mode: str = "images",
+    source: str | Path | None = None,
+    video_info: dict | None = None,
+) -> SfmReport:
+    """Full SfM on a folder of images; writes a COLMAP scene to `out_dir` (atomically).
+
+    Args:
+        image_dir: folder with the photos (searched recursively).
+        out_dir: output scene folder (created; an earlier SfM output there is replaced).
+        config: SfmConfig (defaults if None).
+        ordered: the images are frames of one sequence (enables sequential matching).
+        mode, source, video_info: recorded in the report.
+
+    Raises:
+        SceneError: no/unreadable images, fewer than `config.min_registered` registered.
+    """
+    pycolmap = _pycolmap()
+    config = config or SfmConfig()
+    image_dir, out_dir = Path(image_dir), Path(out_dir)
+    start = time.perf_counter()
+    where = source or image_dir
+    names = list_images(image_dir)
+    sizes = check_images(image_dir, names)
+    if len(names) < max(2, config.min_registered):
+        raise SceneError(
+            f"{where}: {len(names)} image(s); SfM needs at least {max(2, config.min_registered)} overlapping photos"
+        )
+    matcher = _choose_matcher(config, len(names), ordered)
+    _quiet_pycolmap()
+    with _staging(out_dir) as stage:
+        work = stage / "_work"
+        work.mkdir()
+        database = work / "database.db"
+        reader = pycolmap.ImageReaderOptions()
+        reader.camera_model = config.camera_model
+        reader.camera_params = config.camera_params
+        same_size = len(set(sizes)) == 1
+        camera_mode = pycolmap.CameraMode.SINGLE if (config.single_camera and same_size) else pycolmap.CameraMode.AUTO
+        pycolmap.set_random_seed(int(config.seed))
+        _progress(f"SIFT features on {len(names)} images")
+        pycolmap.extract_features(
+            database, image_dir, image_names=names, camera_mode=camera_mode, reader_options=reader,
+            extraction_options=_extraction_options(config), device=pycolmap.Device.cpu,
+        )
+        _progress(f"{matcher} matching")
+        _match(database, config, matcher)
+        _progress("incremental mapping")
+        options = pycolmap.IncrementalPipelineOptions()
+        options.num_threads = int(config.num_threads)
+        options.random_seed = int(config.seed)
+        options.min_model_size = min(options.min_model_size, max(2, config.min_registered))
+        options.ba_refine_principal_point = bool(config.refine_principal_point)
+        options.ba_refine_focal_length = bool(config.refine_intrinsics)
+        options.ba_refine_extra_params = bool(config.refine_intrinsics)
+        models = pycolmap.incremental_mapping(database, image_dir, work / "sparse", options=options)
+        best = max(models.values(), key=lambda r: r.num_reg_images(), default=None)
+        n_reg = 0 if best is None else best.num_reg_images()
+        if n_reg < config.min_registered:
+            raise SceneError(
+                f"{where}: SfM registered {n_reg} of {len(names)} images (need {config.min_registered}); "
+                "the photos may overlap too little, lack texture, or be too few"
+            )
+        model_dir = work / "model"
+        model_dir.mkdir()
+        best.write(model_dir)
+        stats = reconstruction_stats(best)
+        _progress("undistorting images")
+        pycolmap.undistort_images(stage, model_dir, image_dir, output_type="COLMAP")
+        _arrange_undistorted(stage)
+        shutil.rmtree(work)
+        report = SfmReport(
+            input=str(source or image_dir), mode=mode, matcher=matcher, num_images=len(names),
+            num_registered=n_reg, registered_fraction=n_reg / len(names),
+            mean_reprojection_error_px=stats["mean_reprojection_error_px"], num_points3d=stats["num_points3d"],
+            mean_track_length=stats["mean_track_length"], seconds=time.perf_counter() - start,
+            unregistered=sorted(set(names) - set(stats["registered"])), video=None if video_info is None else {k: v for k, v in video_info.items() if k != "scores"},
+        )
+        report.write(stage / "sfm_report.json")
+        if video_info is not None:
+            _write_text_atomic(stage / "video_frames.json", json.dumps(video_info))
+    return report
+
+
+def _arrange_undistorted(stage: Path) -> None:
+    """COLMAP's undistorter writes stage/sparse/*.bin; edgs reads stage/sparse/0/*.bin."""
+    sparse = stage / "sparse"
+    target = sparse / "0"
+    target.mkdir(parents=True, exist_ok=True)
+    for item in list(sparse.iterdir()):
+        if item.is_file():
+            os.replace(item, target / item.name)
+    for extra in ("stereo",):
+        shutil.rmtree(stage / extra, ignore_errors=True)
+    for script in stage.glob("run-colmap-*.sh"):
+        script.unlink()
+
+
+# ----------------------------------------------------------------------------- known poses
+def triangulate_known_poses(
+    scene, out_dir: str | Path, config: SfmConfig | None = None, *, source: str | Path | None = None
+) -> SfmReport:
+    """Sparse points for a scene whose cameras are known (COLMAP point_triangulator).
+
+    The scene's images (as the Scene decodes them: undistorted, RGBA composited) are written
+    to out_dir/images as PNG, SIFT features are extracted and matched into a database, a
+    pycolmap Reconstruction is built from the known intrinsics and poses under the
+    database's image ids (mapped by name) and pycolmap.triangulate_points adds the points
+    with every pose and intrinsic held fixed. The result is a COLMAP scene in `out_dir`.
+
+    Args:
+        scene: an edgs Scene (any format load_scene reads), in its own world frame.
+    """
+    import imageio.v2 as imageio
+
+    pycolmap = _pycolmap()
+    config = config or SfmConfig()
+    out_dir = Path(out_dir)
+    start = time.perf_counter()
+    cameras = scene.cameras
+    if len(cameras) < 2:
+        raise SceneError(f"{scene.root}: {len(cameras)} camera(s); triangulation needs at least 2")
+    names = [_png_name(c.name) for c in cameras]
+    if len(set(names)) != len(names):
+        raise SceneError(f"{scene.root}: image names are not unique after conversion to .png")
+    matcher = _choose_matcher(config, len(names), ordered=False)
+    _quiet_pycolmap()
+    with _staging(out_dir) as stage:
+        image_dir = stage / "images"
+        for index, (camera, name) in enumerate(zip(cameras, names)):
+            if camera.distortion_model != "none":
+                raise SceneError(f"{camera.image_path}: camera '{camera.name}' is distorted; undistort it first")
+            rgb = np.clip(scene.image(index) * 255.0 + 0.5, 0, 255).astype(np.uint8)
+            (image_dir / name).parent.mkdir(parents=True, exist_ok=True)
+            imageio.imwrite(image_dir / name, rgb)
+        work = stage / "_work"
+        work.mkdir()
+        database = work / "database.db"
+        reader = pycolmap.ImageReaderOptions()
+        reader.camera_model = "PINHOLE"
+        pycolmap.set_random_seed(int(config.seed))
+        _progress(f"SIFT features on {len(names)} images")
+        pycolmap.extract_features(
+            database, image_dir, image_names=names, camera_mode=pycolmap.CameraMode.PER_IMAGE,
+            reader_options=reader, extraction_options=_extraction_options(config), device=pycolmap.Device.cpu,
+        )
+        reconstruction = _known_reconstruction(database, cameras, names)
+        _progress(f"{matcher} matching")
+        _match(database, config, matcher)
+        _progress("triangulating with fixed poses")
+        options = pycolmap.IncrementalPipelineOptions()
+        options.num_threads = int(config.num_threads)
+        options.random_seed = int(config.seed)
+        result = pycolmap.triangulate_points(
+            reconstruction, database, image_dir, work / "triangulated", clear_points=True,
+            options=options, refine_intrinsics=False,
+        )
+        if result.num_points3D() == 0:
+            raise SceneError(f"{scene.root}: no points could be triangulated (images do not match each other)")
+        sparse = stage / "sparse" / "0"
+        sparse.mkdir(parents=True)
+        result.write(sparse)
+        shutil.rmtree(work)
+        stats = reconstruction_stats(result)
+        seen = {image.name for image in result.images.values() if image.num_points3D > 0}
+        report = SfmReport(
+            input=str(source or scene.root), mode="known_poses", matcher=matcher, num_images=len(names),
+            num_registered=len(names), registered_fraction=1.0,
+            mean_reprojection_error_px=stats["mean_reprojection_error_px"], num_points3d=stats["num_points3d"],
+            mean_track_length=stats["mean_track_length"], seconds=time.perf_counter() - start,
+            unregistered=sorted(set(names) - seen),
+        )
+        report.write(stage / "sfm_report.json")
+        _write_text_atomic(stage / "split.json", json.dumps(
+            {"train": [names[i] for i in scene.train_ids], "test": [names[i] for i in scene.test_ids]}, indent=1))
+    return report
+
+
+def _png_name(name: str) -> str:
+    stem = name[: -len(Path(name).suffix)] if Path(name).suffix.lower() in IMAGE_EXTENSIONS else name
+    return stem + ".png"
+
+
+def _known_reconstruction(database: Path, cameras, names: list[str]):
+    """A Reconstruction with the known cameras and poses under the database's ids."""
+    pycolmap = _pycolmap()
+    db = pycolmap.Database.open(str(database)) if hasattr(pycolmap.Database, "open") else pycolmap.Database(str(database))
+    try:
+        by_name = {image.name: image for image in db.read_all_images()}
+        reconstruction = pycolmap.Reconstruction()
+        for camera, name in zip(cameras, names):
+            if name not in by_name:
+                raise SceneError(f"{camera.image_path}: pycolmap did not import this image")
+            db_image = by_name[name]
+            db_camera = db.read_camera(db_image.camera_id)
+            db_camera.width, db_camera.height = camera.width, camera.height
+            db_camera.params = [camera.fx, camera.fy, camera.cx, camera.cy]
+            db_camera.has_prior_focal_length = True
+            db.update_camera(db_camera)
+            reconstruction.add_camera_with_trivial_rig(db_camera)
+            image = pycolmap.Image(name=name, camera_id=db_image.camera_id, image_id=db_image.image_id)
+            w2c = camera.world_to_camera
+            pose = pycolmap.Rigid3d(pycolmap.Rotation3d(w2c[:3, :3]), w2c[:3, 3])
+            reconstruction.add_image_with_trivial_frame(image, pose)
+    finally:
+        db.close()
+    return reconstruction
+
+
+# ----------------------------------------------------------------------------- files
+class _staging:
+    """Context manager: build a folder under a temporary sibling name, rename on success.
+
+    An existing target is replaced only when it is an earlier edgs SfM output (it holds
+    sfm_report.json) or empty; anything else is an error, so user data is never deleted.
+    """
+
+    def __init__(self, target: Path):
+        self.target = Path(target)
+
+    def __enter__(self) -> Path:
+        if self.target.exists():
+            if not self.target.is_dir():
+                raise SceneError(f"{self.target}: output exists and is not a folder")
+            if any(self.target.iterdir()) and not (self.target / "sfm_report.json").exists():
+                raise SceneError(f"{self.target}: output folder exists and is not an edgs SfM scene; choose another --out")
+        self.target.parent.mkdir(parents=True, exist_ok=True)
+        self.stage = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.tmp-", dir=self.target.parent))
+        return self.stage
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if exc_type is not None:
+            shutil.rmtree(self.stage, ignore_errors=True)
+            return False
+        if self.target.exists():
+            old = self.target.with_name(f".{self.target.name}.old-{os.getpid()}")
+            os.replace(self.target, old)
+            os.replace(self.stage, self.target)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(self.stage, self.target)
+        return False
+
+
+def _temp_parent(out_dir: str | Path) -> str:
+    parent = Path(out_dir).absolute().parent
+    parent.mkdir(parents=True, exist_ok=True)
+    return str(parent)
+
+
+def _write_text_atomic(path: Path, text: str) -> None:
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _progress(message: str) -> None:
+    print(f"[sfm] {message}", flush=True)
+
+
+# ----------------------------------------------------------------------------- evaluation
+def umeyama(source: np.ndarray, target: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """Least-squares similarity (scale s, rotation R, translation t) with target ~ s R source + t.
+
+    Umeyama (1991) on (N, 3) point sets, N >= 3 and not collinear. Used to compare SfM
+    camera centres with ground truth, whose frame differs by a similarity.
+    """
+    source, target = np.asarray(source, np.float64), np.asarray(target, np.float64)
+    mu_s, mu_t = source.mean(0), target.mean(0)
+    xs, xt = source - mu_s, target - mu_t
+    cov = xt.T @ xs / len(source)
+    U, D, Vt = np.linalg.svd(cov)
+    S = np.eye(3)
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
+        S[2, 2] = -1
+    R = U @ S @ Vt
+    var_s = (xs**2).sum() / len(source)
+    scale = float(np.trace(np.diag(D) @ S) / var_s)
+    t = mu_t - scale * R @ mu_s
+    return scale, R, t

@@ -1,0 +1,689 @@
+"""A procedural scene with analytic ground truth, for tests and benchmarks.
+
+The world is a few textured spheres and (rotated) boxes floating inside a textured
+room, so every camera ray hits a surface and has a depth. Colours are a solid
+(3D) texture of the surface point with baked-in Lambertian shading: they do not
+depend on the viewing direction. The texture is a multi-scale sum of random-phase
+sinusoids along random directions, phase-warped by a low-frequency field, so it is
+colourful and non-repeating (dense matchers can lock onto it).
+
+Everything is deterministic from a seed and ray-cast analytically with numpy:
+
+    world = make_world(seed=0)
+    cameras = make_cameras(n_views=40, width=256, height=192, seed=0)
+    rgb, depth = world.render(cameras[0])          # (H, W, 3) float32, (H, W) camera z
+    scene, world = generate_scene(n_views=40)      # in-memory edgs Scene
+    write_scene("out/", formats=("colmap", "blender", "transforms", "llff"))
+
+World units are arbitrary ("metres"); world z is up; the objects sit around the origin
+inside |x|, |y| < 1.4, |z| < 1; cameras look at them from about 3 units away.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numba
+import numpy as np
+
+from edgs.errors import SceneError
+from edgs.scene import writers as _writers
+from edgs.scene.cameras import Camera, Normalization
+from edgs.scene.distortion import distort_normalized, undistort_normalized  # noqa: F401
+from edgs.scene.scene import Scene
+
+_EPS = 1e-6
+
+
+# -- texture --------------------------------------------------------------------------
+@dataclass
+class SolidTexture:
+    """Colour as a function of the 3D surface point (view independent).
+
+    colour(p) = base + 0.5 * tanh(sum_k A_k * sin(2 pi f_k d_k . p + phi_k + kappa_k w(p)))
+    with a low-frequency warp w(p) = sum_j sin(2 pi g_j e_j . p + psi_j).
+    """
+
+    directions: np.ndarray  # (K, 3) unit
+    frequencies: np.ndarray  # (K,) cycles per world unit
+    phases: np.ndarray  # (K,)
+    warp_gain: np.ndarray  # (K,)
+    mixing: np.ndarray  # (K, 3) colour weights per sinusoid
+    base: np.ndarray  # (3,)
+    warp_directions: np.ndarray  # (J, 3)
+    warp_frequencies: np.ndarray  # (J,)
+    warp_phases: np.ndarray  # (J,)
+
+    @classmethod
+    def random(cls, rng: np.random.Generator, n_terms: int = 24, f_min: float = 0.6, f_max: float = 9.0) -> "SolidTexture":
+        def unit(n):
+            v = rng.normal(size=(n, 3))
+            return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+        freqs = np.exp(rng.uniform(math.log(f_min), math.log(f_max), n_terms))
+        amplitude = 1.6 / np.sqrt(n_terms) * (freqs / f_min) ** -0.25
+        mixing = rng.normal(size=(n_terms, 3)) * amplitude[:, None]
+        n_warp = 4
+        return cls(
+            directions=unit(n_terms),
+            frequencies=freqs,
+            phases=rng.uniform(0, 2 * np.pi, n_terms),
+            warp_gain=rng.uniform(0.0, 2.5, n_terms),
+            mixing=mixing,
+            base=rng.uniform(0.25, 0.75, 3),
+            warp_directions=unit(n_warp),
+            warp_frequencies=rng.uniform(0.2, 0.8, n_warp),
+            warp_phases=rng.uniform(0, 2 * np.pi, n_warp),
+        )
+
+    def __call__(self, points: np.ndarray) -> np.ndarray:
+        """(M, 3) world points -> (M, 3) float64 RGB in [0, 1].
+
+        The sinusoid sum runs in float32 (5x faster; colours change by < 1e-5).
+        """
+        p = np.asarray(points, dtype=np.float64)
+        warp = np.sin(2 * np.pi * (p @ self.warp_directions.T) * self.warp_frequencies + self.warp_phases).sum(1)
+        waves = (self.directions * (2 * np.pi * self.frequencies)[:, None]).T.astype(np.float32)
+        arg = p.astype(np.float32) @ waves
+        arg += self.phases.astype(np.float32)
+        arg += warp.astype(np.float32)[:, None] * self.warp_gain.astype(np.float32)
+        np.sin(arg, out=arg)
+        value = arg @ self.mixing.astype(np.float32)
+        return np.clip(self.base + 0.5 * np.tanh(value.astype(np.float64)), 0.0, 1.0)
+
+
+# -- primitives -------------------------------------------------------------------------
+@dataclass
+class Sphere:
+    center: np.ndarray
+    radius: float
+
+    def intersect(self, origins, directions):
+        """Nearest t > eps along unit directions (inf if missed) and outward normals."""
+        oc = origins - self.center
+        b = np.einsum("ij,ij->i", oc, directions)
+        c = np.einsum("ij,ij->i", oc, oc) - self.radius**2
+        disc = b * b - c
+        ok = disc >= 0
+        root = np.sqrt(np.where(ok, disc, 0.0))
+        t_near, t_far = -b - root, -b + root
+        t = np.where(t_near > _EPS, t_near, t_far)
+        t = np.where(ok & (t > _EPS), t, np.inf)
+        return t
+
+    def normal(self, points):
+        n = points - self.center
+        return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+    def distance(self, points):
+        return np.abs(np.linalg.norm(points - self.center, axis=1) - self.radius)
+
+    def area(self):
+        return 4 * np.pi * self.radius**2
+
+    def sample(self, n, rng):
+        v = rng.normal(size=(n, 3))
+        v /= np.linalg.norm(v, axis=1, keepdims=True)
+        return self.center + self.radius * v
+
+    def bounds(self):
+        return self.center - self.radius, self.center + self.radius
+
+
+@dataclass
+class Box:
+    """Oriented box: points x = center + rotation @ local, |local_i| <= half_size_i.
+
+    inside=True makes it a room: rays from inside hit its walls, normals point inwards.
+    """
+
+    center: np.ndarray
+    half_size: np.ndarray
+    rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    inside: bool = False
+
+    def _local(self, points):
+        return (points - self.center) @ self.rotation
+
+    def intersect(self, origins, directions):
+        o = self._local(origins)
+        d = directions @ self.rotation
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / d
+            t1 = (-self.half_size - o) * inv
+            t2 = (self.half_size - o) * inv
+        t1 = np.where(np.isnan(t1), -np.inf, t1)
+        t2 = np.where(np.isnan(t2), np.inf, t2)
+        t_enter = np.minimum(t1, t2).max(1)
+        t_exit = np.maximum(t1, t2).min(1)
+        ok = t_enter <= t_exit
+        t = np.where(t_enter > _EPS, t_enter, t_exit)
+        return np.where(ok & (t > _EPS), t, np.inf)
+
+    def normal(self, points):
+        q = self._local(points) / self.half_size
+        axis = np.abs(q).argmax(1)
+        n_local = np.zeros_like(q)
+        n_local[np.arange(len(q)), axis] = np.sign(q[np.arange(len(q)), axis])
+        n = n_local @ self.rotation.T
+        return -n if self.inside else n
+
+    def distance(self, points):
+        q = np.abs(self._local(points)) - self.half_size
+        outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)
+        inside = np.minimum(q.max(1), 0.0)
+        return np.abs(outside + inside)
+
+    def _face_areas(self):
+        a, b, c = 2 * self.half_size
+        return np.array([b * c, b * c, a * c, a * c, a * b, a * b])
+
+    def area(self):
+        return float(self._face_areas().sum())
+
+    def sample(self, n, rng):
+        areas = self._face_areas()
+        face = rng.choice(6, size=n, p=areas / areas.sum())
+        local = rng.uniform(-1, 1, size=(n, 3)) * self.half_size
+        axis = face // 2
+        sign = np.where(face % 2 == 0, -1.0, 1.0)
+        local[np.arange(n), axis] = sign * self.half_size[axis]
+        return self.center + local @ self.rotation.T
+
+    def bounds(self):
+        corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * self.half_size
+        world = self.center + corners @ self.rotation.T
+        return world.min(0), world.max(0)
+
+
+def _random_rotation(rng: np.random.Generator) -> np.ndarray:
+    q = rng.normal(size=4)
+    w, x, y, z = q / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+# -- world ------------------------------------------------------------------------------
+@dataclass
+class SyntheticWorld:
+    """Textured objects inside a textured room; analytic ray casting and distances.
+
+    Attributes:
+        objects: primitives; the last one is the room (a Box with inside=True).
+        textures: one SolidTexture per object.
+        light: (3,) unit direction towards the light (baked Lambertian shading).
+        seed, params: what `make_world` was called with (to rebuild it).
+    """
+
+    objects: list
+    textures: list
+    light: np.ndarray
+    ambient: float = 0.45
+    seed: int = 0
+    params: dict = field(default_factory=dict)
+    _packed_cache: tuple | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(min, max) corners of everything (the room)."""
+        lo, hi = zip(*(o.bounds() for o in self.objects))
+        return np.min(lo, axis=0), np.max(hi, axis=0)
+
+    @property
+    def object_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(min, max) corners of the objects inside the room."""
+        lo, hi = zip(*(o.bounds() for o in self.objects[:-1]))
+        return np.min(lo, axis=0), np.max(hi, axis=0)
+
+    @property
+    def room(self) -> Box:
+        return self.objects[-1]
+
+    # -- queries ----------------------------------------------------------------------
+    def raycast(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Cast rays o + t d (d need not be unit; t is in units of |d|).
+
+        Returns t (N,) (inf where missed), rgb (N, 3) float64 in [0, 1] (0 where missed),
+        hit (N,) bool.
+        """
+        t, obj, points = self._first_hit(origins, directions)
+        hit = np.isfinite(t)
+        rgb = np.zeros((len(t), 3))
+        if hit.any():
+            rgb[hit] = self.surface_color(points[hit], obj[hit])
+        return t, rgb, hit
+
+    def _first_hit(self, origins, directions):
+        """t along `directions` (inf if missed), object index (N,) and hit points (N, 3)."""
+        origins = np.ascontiguousarray(np.broadcast_to(np.asarray(origins, dtype=np.float64).reshape(-1, 3), np.shape(directions)))
+        directions = np.ascontiguousarray(np.asarray(directions, dtype=np.float64).reshape(-1, 3))
+        kinds, params = self._packed()
+        t, obj = _first_hit_kernel(origins, directions, kinds, params)
+        points = origins + directions * np.where(np.isfinite(t), t, 0.0)[:, None]
+        return t, obj, points
+
+    def _packed(self):
+        """Objects as (kinds (O,) int64, params (O, 16) float64) for the numba kernel."""
+        if getattr(self, "_packed_cache", None) is None:
+            kinds = np.zeros(len(self.objects), dtype=np.int64)
+            params = np.zeros((len(self.objects), 16))
+            for k, o in enumerate(self.objects):
+                if isinstance(o, Sphere):
+                    params[k, :3], params[k, 3] = o.center, o.radius
+                else:
+                    kinds[k] = 2 if o.inside else 1
+                    params[k, :3], params[k, 3:6], params[k, 6:15] = o.center, o.half_size, o.rotation.ravel()
+            self._packed_cache = (kinds, params)
+        return self._packed_cache
+
+    def _first_hit_numpy(self, origins, directions):
+        """Slow reference of _first_hit (numpy, per-object), used by the tests."""
+        origins = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
+        directions = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+        norm = np.linalg.norm(directions, axis=1)
+        unit = directions / np.where(norm > 0, norm, 1.0)[:, None]
+        ts = np.stack([o.intersect(origins, unit) for o in self.objects], axis=1)
+        obj = ts.argmin(1)
+        t_unit = ts[np.arange(len(ts)), obj]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            t = np.where(norm > 0, t_unit / norm, np.inf)
+        return t, obj
+
+    def surface_color(self, points: np.ndarray, object_ids: np.ndarray) -> np.ndarray:
+        """Shaded colour (M, 3) of points lying on object `object_ids` (M,)."""
+        out = np.zeros((len(points), 3))
+        for k, (o, tex) in enumerate(zip(self.objects, self.textures)):
+            sel = object_ids == k
+            if not sel.any():
+                continue
+            p = points[sel]
+            shade = self.ambient + (1 - self.ambient) * np.clip(o.normal(p) @ self.light, 0.0, 1.0)
+            out[sel] = tex(p) * shade[:, None]
+        return out
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """Unsigned distance (N,) from points (N, 3) to the nearest true surface."""
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        return np.min(np.stack([o.distance(points) for o in self.objects], axis=1), axis=1)
+
+    def sample_surface(self, n: int, seed: int = 0, objects_only: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """n points uniformly (by area) on the surfaces, with their colours.
+
+        Returns points (n, 3) float64 and rgb (n, 3) float64 in [0, 1]. With
+        objects_only the room walls are left out.
+        """
+        rng = np.random.default_rng(seed)
+        objs = self.objects[:-1] if objects_only else self.objects
+        areas = np.array([o.area() for o in objs])
+        which = rng.choice(len(objs), size=n, p=areas / areas.sum())
+        points = np.zeros((n, 3))
+        for k, o in enumerate(objs):
+            sel = which == k
+            if sel.any():
+                points[sel] = o.sample(int(sel.sum()), rng)
+        return points, self.surface_color(points, which)
+
+    def visible(self, camera: Camera, points: np.ndarray, tolerance: float = 1e-4) -> np.ndarray:
+        """(N,) bool: the surface points are inside the image of `camera` and not occluded."""
+        uv, z = camera.project(points)
+        inside = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < camera.width) & (uv[:, 1] >= 0) & (uv[:, 1] < camera.height)
+        inside &= np.all(np.isfinite(uv), axis=1)
+        out = np.zeros(len(points), dtype=bool)
+        if inside.any():
+            c = camera.center
+            d = points[inside] - c
+            t, _, _ = self._first_hit(np.broadcast_to(c, d.shape), d)
+            out[inside] = t > 1.0 - tolerance
+        return out
+
+    # -- rendering --------------------------------------------------------------------
+    def camera_rays(self, camera: Camera, offsets=((0.5, 0.5),)) -> tuple[np.ndarray, np.ndarray]:
+        """World ray directions for every pixel and sub-pixel offset.
+
+        Returns (S, H*W, 3) directions scaled so that their camera-space z is 1 (so
+        t = depth), and the camera centre (3,). Distorted cameras ("opencv",
+        "fisheye") are handled by undistorting the pixel coordinates exactly.
+        """
+        v, u = np.mgrid[0 : camera.height, 0 : camera.width]
+        dirs = []
+        for du, dv in offsets:
+            x = (u.ravel() + du - camera.cx) / camera.fx
+            y = (v.ravel() + dv - camera.cy) / camera.fy
+            if camera.distortion_model != "none":
+                x, y = undistort_normalized(x, y, camera.distortion_model, camera.distortion)
+            d_cam = np.stack([x, y, np.ones_like(x)], axis=1)
+            dirs.append(d_cam @ camera.world_to_camera[:3, :3])  # R^T d_cam
+        return np.stack(dirs), camera.center
+
+    def render(self, camera: Camera, supersample: int = 2, chunk: int = 1 << 17) -> tuple[np.ndarray, np.ndarray]:
+        """Render rgb float32 (H, W, 3) in [0, 1] and depth float32 (H, W) (camera-space z).
+
+        Colour is the mean of supersample x supersample sub-pixel rays; depth is from the
+        ray through the pixel centre (u + 0.5, v + 0.5).
+        """
+        s = max(int(supersample), 1)
+        offsets = [((i + 0.5) / s, (j + 0.5) / s) for j in range(s) for i in range(s)]
+        centre_dirs, origin = self.camera_rays(camera)
+        depth = self._cast_depth(origin, centre_dirs[0], chunk)
+        rgb = np.zeros((camera.height * camera.width, 3))
+        if s == 1:
+            rgb = self._cast_rgb(origin, centre_dirs[0], chunk)
+        else:
+            sub_dirs, _ = self.camera_rays(camera, offsets)
+            for d in sub_dirs:
+                rgb += self._cast_rgb(origin, d, chunk)
+            rgb /= len(sub_dirs)
+        shape = (camera.height, camera.width)
+        return rgb.reshape(*shape, 3).astype(np.float32), depth.reshape(shape).astype(np.float32)
+
+    def _cast_rgb(self, origin, dirs, chunk):
+        out = np.empty((len(dirs), 3))
+        for i in range(0, len(dirs), chunk):
+            d = dirs[i : i + chunk]
+            out[i : i + chunk] = self.raycast(np.broadcast_to(origin, d.shape), d)[1]
+        return out
+
+    def _cast_depth(self, origin, dirs, chunk):
+        out = np.empty(len(dirs))
+        for i in range(0, len(dirs), chunk):
+            d = dirs[i : i + chunk]
+            out[i : i + chunk] = self._first_hit(np.broadcast_to(origin, d.shape), d)[0]
+        return out
+
+
+@numba.njit(cache=True)
+def _first_hit_kernel(origins, directions, kinds, params):
+    """Per ray, the nearest positive hit over all objects (see Sphere/Box.intersect)."""
+    n = origins.shape[0]
+    t_out = np.full(n, np.inf)
+    obj_out = np.zeros(n, dtype=np.int64)
+    o_loc = np.empty(3)
+    d_loc = np.empty(3)
+    for i in range(n):
+        dn = math.sqrt(directions[i, 0] ** 2 + directions[i, 1] ** 2 + directions[i, 2] ** 2)
+        if dn == 0.0:
+            continue
+        best = np.inf
+        best_k = 0
+        for k in range(kinds.shape[0]):
+            p = params[k]
+            if kinds[k] == 0:  # sphere
+                b = 0.0
+                c = -p[3] * p[3]
+                for a in range(3):
+                    oc = origins[i, a] - p[a]
+                    b += oc * directions[i, a] / dn
+                    c += oc * oc
+                disc = b * b - c
+                if disc < 0.0:
+                    continue
+                root = math.sqrt(disc)
+                t = -b - root
+                if t <= _EPS:
+                    t = -b + root
+                if t <= _EPS:
+                    continue
+            else:  # oriented box; local = R^T (x - c)
+                for a in range(3):
+                    o_loc[a] = 0.0
+                    d_loc[a] = 0.0
+                    for b_ in range(3):
+                        o_loc[a] += (origins[i, b_] - p[b_]) * p[6 + 3 * b_ + a]
+                        d_loc[a] += directions[i, b_] / dn * p[6 + 3 * b_ + a]
+                t_enter = -np.inf
+                t_exit = np.inf
+                for a in range(3):
+                    h = p[3 + a]
+                    if d_loc[a] == 0.0:
+                        if o_loc[a] < -h or o_loc[a] > h:
+                            t_enter = np.inf
+                        continue
+                    t1 = (-h - o_loc[a]) / d_loc[a]
+                    t2 = (h - o_loc[a]) / d_loc[a]
+                    t_enter = max(t_enter, min(t1, t2))
+                    t_exit = min(t_exit, max(t1, t2))
+                if t_enter > t_exit:
+                    continue
+                t = t_enter if t_enter > _EPS else t_exit
+                if t <= _EPS:
+                    continue
+            if t < best:
+                best = t
+                best_k = k
+        t_out[i] = best / dn
+        obj_out[i] = best_k
+    return t_out, obj_out
+
+
+def make_world(seed: int = 0, n_spheres: int = 3, n_boxes: int = 2, room_half_size=(5.0, 5.0, 3.5)) -> SyntheticWorld:
+    """A deterministic world: n_spheres + n_boxes non-overlapping objects in a room.
+
+    The objects lie in |x|, |y| < 1.4, |z| < 1; the room is centred at (0, 0, 1) with
+    the given half size (floor at z = 1 - half_size_z).
+    """
+    rng = np.random.default_rng(seed)
+    objects, radii = [], []
+    kinds = ["sphere"] * n_spheres + ["box"] * n_boxes
+    for kind in kinds:
+        for _ in range(1000):
+            size = rng.uniform(0.3, 0.6)
+            center = rng.uniform([-1.4 + size] * 2 + [-1.0 + size], [1.4 - size] * 2 + [1.0 - size])
+            bound = size if kind == "sphere" else size * math.sqrt(3)
+            if all(np.linalg.norm(center - o_c) > bound + o_r + 0.1 for o_c, o_r in radii):
+                break
+        else:  # pragma: no cover - the region is large enough for a handful of objects
+            raise RuntimeError("could not place the synthetic objects")
+        radii.append((center, bound))
+        if kind == "sphere":
+            objects.append(Sphere(center=center, radius=size))
+        else:
+            half = size * rng.uniform(0.6, 1.0, 3)
+            objects.append(Box(center=center, half_size=half, rotation=_random_rotation(rng)))
+    room_half = np.asarray(room_half_size, dtype=np.float64)
+    objects.append(Box(center=np.array([0.0, 0.0, 1.0]), half_size=room_half, inside=True))
+    textures = [SolidTexture.random(rng) for _ in objects[:-1]]
+    textures.append(SolidTexture.random(rng, f_min=0.25, f_max=3.0))  # walls are seen from further away
+    light = np.array([0.4, 0.3, 0.85])
+    params = {"n_spheres": n_spheres, "n_boxes": n_boxes, "room_half_size": [float(x) for x in room_half]}
+    return SyntheticWorld(objects=objects, textures=textures, light=light / np.linalg.norm(light), seed=seed, params=params)
+
+
+def look_at(center: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """(4, 4) OpenCV world-to-camera matrix of a camera at `center` looking at `target`."""
+    forward = np.asarray(target, float) - np.asarray(center, float)
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, np.asarray(up, float))
+    right /= np.linalg.norm(right)
+    down = np.cross(forward, right)
+    R = np.stack([right, down, forward])
+    w2c = np.eye(4)
+    w2c[:3, :3] = R
+    w2c[:3, 3] = -R @ np.asarray(center, float)
+    return w2c
+
+
+def make_cameras(
+    n_views: int = 40,
+    width: int = 256,
+    height: int = 192,
+    seed: int = 0,
+    radius: float = 3.2,
+    fov_x_degrees: float = 60.0,
+    elevation_degrees=(5.0, 50.0),
+    principal_offset_px: tuple[int, int] | None = None,
+) -> list[Camera]:
+    """Cameras on a ring around the objects, looking roughly at the origin.
+
+    Azimuths are evenly spaced (with jitter), elevations vary in the given range, the
+    radius by +-10 %. All cameras share intrinsics: fx = fy from the horizontal field of
+    view and a principal point offset from the image centre by a whole number of pixels
+    (random 2..4 px per axis unless given), so that an LLFF export can centre it by
+    cropping exactly. Names are "view_000.png", ...
+    """
+    rng = np.random.default_rng(seed + 7919)
+    fx = width / 2 / math.tan(math.radians(fov_x_degrees) / 2)
+    if principal_offset_px is None:
+        principal_offset_px = tuple(int(rng.integers(2, 5)) * int(rng.choice([-1, 1])) for _ in range(2))
+    cx = width / 2 + principal_offset_px[0]
+    cy = height / 2 + principal_offset_px[1]
+    lo, hi = np.radians(elevation_degrees)
+    cams = []
+    for i in range(n_views):
+        azimuth = 2 * np.pi * i / n_views + rng.uniform(-0.3, 0.3) * 2 * np.pi / n_views
+        # golden-ratio sequence for well-spread elevations
+        elevation = lo + (hi - lo) * ((i * 0.618034 + rng.uniform(0, 0.2)) % 1.0)
+        r = radius * rng.uniform(0.9, 1.1)
+        center = r * np.array([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)])
+        target = rng.uniform(-0.2, 0.2, 3)
+        cams.append(Camera(f"view_{i:03d}.png", width, height, fx, fx, cx, cy, look_at(center, target)))
+    return cams
+
+
+def every_nth_split(n: int, test_every: int = 8) -> tuple[list[int], list[int]]:
+    """3DGS protocol: indices 0, test_every, 2*test_every... are test; the rest train."""
+    if test_every <= 0:
+        return list(range(n)), []
+    test = [i for i in range(n) if i % test_every == 0]
+    return [i for i in range(n) if i % test_every != 0], test
+
+
+def sparse_points(world: SyntheticWorld, cameras: list[Camera], n_points: int = 4000, seed: int = 0):
+    """SfM-like sparse points: surface points seen by at least two of `cameras`.
+
+    Returns points (P, 3) float64, colours (P, 3) uint8 and visibility (P, C) bool.
+    """
+    pts, rgb = world.sample_surface(n_points * 3, seed=seed + 1)
+    vis = np.stack([world.visible(c, pts) for c in cameras], axis=1)
+    keep = np.flatnonzero(vis.sum(1) >= 2)[:n_points]
+    colors = np.clip(np.round(rgb[keep] * 255), 0, 255).astype(np.uint8)
+    return pts[keep], colors, vis[keep]
+
+
+def generate_scene(
+    n_views: int = 40, width: int = 256, height: int = 192, seed: int = 0, test_every: int = 8, n_points: int = 4000
+) -> tuple[Scene, SyntheticWorld]:
+    """An in-memory Scene (format "generated") of make_world(seed) seen by make_cameras(...).
+
+    Every `test_every`-th view (0, 8, ...) is held out as test. Sparse points are visible
+    surface samples with their colours; images are rendered lazily on first access.
+    """
+    world = make_world(seed)
+    cameras = make_cameras(n_views, width, height, seed)
+    train_ids, test_ids = every_nth_split(n_views, test_every)
+    points, colors, _ = sparse_points(world, [cameras[i] for i in train_ids], n_points, seed)
+    scene = Scene(
+        cameras=cameras,
+        train_ids=train_ids,
+        test_ids=test_ids,
+        points=points,
+        point_colors=colors,
+        format="generated",
+        root=Path("<generated>"),
+        background=np.ones(3),
+        normalization=Normalization.from_cameras([cameras[i] for i in train_ids]),
+        image_loader=lambda cam: world.render(cam)[0],
+    )
+    return scene, world
+
+
+# -- writing ----------------------------------------------------------------------------
+def write_scene(
+    out_dir,
+    n_views: int = 40,
+    width: int = 256,
+    height: int = 192,
+    seed: int = 0,
+    formats=("colmap", "blender"),
+    test_every: int = 8,
+    n_points: int = 4000,
+    distortion: tuple | None = None,
+    supersample: int = 2,
+) -> Path:
+    """Render the generated scene and write it to disk in the given layouts.
+
+    Layouts (under out_dir): colmap/ (images/ + sparse/0/*.bin), blender/ (NeRF-synthetic
+    transforms_{train,test}.json + train/ test/ RGBA PNGs, with extra exact-intrinsics
+    keys fl_x fl_y cx cy w h), transforms/ (nerfstudio transforms.json), llff/
+    (poses_bounds.npy + images/, cropped so the principal point is centred: see
+    edgs.scene.writers.write_llff). Always: depth/<stem>.npy (float32 camera z of the
+    pinhole views), cameras.json (the true cameras) and world.json (load_world).
+
+    distortion=(k1, k2, p1, p2) renders the COLMAP and transforms images through an
+    OPENCV-distorted camera with those coefficients (depth stays pinhole).
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    world = make_world(seed)
+    cameras = make_cameras(n_views, width, height, seed)
+    train_ids, test_ids = every_nth_split(n_views, test_every)
+    unknown = set(formats) - set(_writers.FORMATS)
+    if unknown:
+        raise SceneError(f"unknown scene format(s) {sorted(unknown)}; choose from {list(_writers.FORMATS)}")
+    renders = [world.render(c, supersample=supersample) for c in cameras]
+    images = [r[0] for r in renders]
+    depth_dir = out / "depth"
+    depth_dir.mkdir(exist_ok=True)
+    for cam, (_, depth) in zip(cameras, renders):
+        _writers.save_npy_atomic(depth_dir / (Path(cam.name).stem + ".npy"), depth)
+    distorted_cams, distorted_images = cameras, images
+    if distortion is not None:
+        distorted_cams = [
+            dataclasses.replace(c, distortion_model="opencv", distortion=np.asarray(distortion, float)) for c in cameras
+        ]
+        distorted_images = [world.render(c, supersample=supersample)[0] for c in distorted_cams]
+    points, colors, vis = sparse_points(world, cameras, n_points, seed)
+    for fmt in formats:
+        if fmt == "colmap":
+            _writers.write_colmap(out / "colmap", distorted_cams, distorted_images, points, colors, vis)
+        elif fmt == "blender":
+            _writers.write_blender(out / "blender", cameras, images, train_ids, test_ids)
+        elif fmt == "transforms":
+            _writers.write_transforms(out / "transforms", distorted_cams, distorted_images, points, colors)
+        elif fmt == "llff":
+            _writers.write_llff(out / "llff", cameras, images, renders, points, colors)
+    _writers.write_json_atomic(out / "cameras.json", {"cameras": [_writers.camera_to_dict(c) for c in cameras]})
+    meta = {
+        "generator": "edgs.scene.synthetic",
+        "seed": seed,
+        "world_params": world.params,
+        "n_views": n_views,
+        "width": width,
+        "height": height,
+        "test_every": test_every,
+        "n_points": int(len(points)),
+        "formats": list(formats),
+        "distortion": None if distortion is None else [float(x) for x in distortion],
+        "supersample": supersample,
+        "bounds": [world.bounds[0].tolist(), world.bounds[1].tolist()],
+        "object_bounds": [world.object_bounds[0].tolist(), world.object_bounds[1].tolist()],
+    }
+    _writers.write_json_atomic(out / "world.json", meta)
+    return out
+
+
+def load_world(out_dir) -> SyntheticWorld:
+    """Rebuild the SyntheticWorld of a scene written by write_scene (from world.json)."""
+    path = Path(out_dir) / "world.json"
+    if not path.is_file():
+        raise SceneError(f"{path}: not found (not a generated scene folder?)")
+    try:
+        meta = json.loads(path.read_text())
+        return make_world(int(meta["seed"]), **meta.get("world_params", {}))
+    except (ValueError, KeyError, TypeError) as exc:
+        raise SceneError(f"{path}: unreadable world description ({exc})") from exc
+
+
+def load_true_cameras(out_dir) -> list[Camera]:
+    """The true (pinhole) cameras of a scene written by write_scene (from cameras.json)."""
+    path = Path(out_dir) / "cameras.json"
+    if not path.is_file():
+        raise SceneError(f"{path}: not found (not a generated scene folder?)")
+    return [_writers.camera_from_dict(d) for d in json.loads(path.read_text())["cameras"]]

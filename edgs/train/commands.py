@@ -1,0 +1,188 @@
+"""`edgs train`, `edgs eval` and `edgs demo`."""
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from edgs.errors import EdgsError
+
+# The demo: small enough for <= 5 minutes on 2 slow CPU cores (measured in docs/results.md).
+DEMO = {"n_views": 24, "width": 128, "height": 96, "seed": 0, "steps": 600}
+
+
+def _steps_list(text: str) -> list[int]:
+    try:
+        return [int(s) for s in text.replace(",", " ").split() if s]
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected step numbers like 1000,7000: {text}") from exc
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--init", default=None, help="edgs | sfm | random | ply:PATH (default edgs)")
+    p.add_argument("--strategy", default=None, choices=["none", "3dgs", "mcmc"],
+                   help="density control: none (EDGS, default), 3dgs (gsplat DefaultStrategy), mcmc")
+    p.add_argument("--steps", type=int, default=None, help="optimisation steps (default 30000)")
+    p.add_argument("--data-factor", type=int, default=None, help="image downscale factor (default 1)")
+    p.add_argument("--eval-steps", type=_steps_list, default=None, help="steps to evaluate at, e.g. 1000,7000")
+    p.add_argument("--eval-every", type=int, default=None, help="also evaluate every N steps")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--device", default=None, help="auto | cpu | cuda[:i]")
+    p.add_argument("--scale-schedule", action="store_true", default=None,
+                   help="scale the authors' 30k-step thresholds (8k cap, 15k prune/decay, LR decay) to --steps")
+    p.add_argument("--random-background", action="store_true", default=None)
+    p.add_argument("--checkpoint-every", type=int, default=None)
+    p.add_argument("--lpips-weights", default=None,
+                   help="folder with vgg16-397923af.pth and the lpips v0.1 vgg.pth (or 'BACKBONE,HEADS')")
+    p.add_argument("--config", default=None, help="YAML/JSON file with TrainConfig values (CLI flags win)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("train", help="optimise Gaussians on a scene (EDGS init by default)")
+    p.add_argument("scene", nargs="?", default=None, help="scene folder (colmap, blender, ...)")
+    p.add_argument("--out", required=True, help="run folder")
+    p.add_argument("--format", default=None, help="scene format (default: detect)")
+    p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --out")
+    _add_common(p)
+    p.set_defaults(func=cmd_train)
+
+    e = subparsers.add_parser("eval", help="re-evaluate a finished run (3DGS protocol)")
+    e.add_argument("run_dir")
+    e.add_argument("--lpips-weights", default=None)
+    e.add_argument("--device", default="auto")
+    e.set_defaults(func=cmd_eval)
+
+    d = subparsers.add_parser("demo", help="generate a small scene, initialise, train, evaluate (~3-5 min CPU)")
+    d.add_argument("--out", required=True)
+    d.add_argument("--init", default=None, help="edgs (default when available) | sfm | random")
+    d.add_argument("--steps", type=int, default=DEMO["steps"])
+    d.add_argument("--views", type=int, default=DEMO["n_views"])
+    d.add_argument("--width", type=int, default=DEMO["width"])
+    d.add_argument("--height", type=int, default=DEMO["height"])
+    d.add_argument("--seed", type=int, default=DEMO["seed"])
+    d.add_argument("--quiet", action="store_true")
+    d.set_defaults(func=cmd_demo)
+
+
+def config_from_args(args, base=None):
+    """TrainConfig from defaults <- --config file <- explicit CLI flags."""
+    from edgs.train.config import TrainConfig, load_config, merge
+
+    config = base or TrainConfig()
+    if getattr(args, "config", None):
+        config = load_config(args.config, config)
+    top, init, evals = {}, {}, {}
+    if getattr(args, "scene", None):
+        top["scene"] = str(args.scene)
+    if getattr(args, "out", None):
+        top["out"] = str(args.out)
+    if getattr(args, "format", None):
+        top["scene_format"] = args.format
+    for flag, key in (("steps", "steps"), ("data_factor", "data_factor"), ("seed", "seed"), ("device", "device"),
+                      ("scale_schedule", "scale_schedule"), ("random_background", "random_background"),
+                      ("checkpoint_every", "checkpoint_every")):
+        if getattr(args, flag, None) is not None:
+            top[key] = getattr(args, flag)
+    if getattr(args, "init", None):
+        spec = args.init
+        if spec.startswith("ply:"):
+            init = {"method": "ply", "ply_path": spec[4:]}
+            if not Path(spec[4:]).is_file():
+                raise EdgsError(f"{spec[4:]}: --init ply file not found")
+        elif spec in ("edgs", "sfm", "random"):
+            init = {"method": spec}
+        else:
+            raise EdgsError(f"--init {spec}: expected edgs, sfm, random or ply:PATH")
+    if getattr(args, "eval_steps", None) is not None:
+        evals["steps"] = args.eval_steps
+    if getattr(args, "eval_every", None) is not None:
+        evals["every"] = args.eval_every
+    if getattr(args, "lpips_weights", None):
+        evals["lpips_weights"] = args.lpips_weights
+    overrides = dict(top)
+    if init:
+        overrides["init"] = init
+    if evals:
+        overrides["eval"] = evals
+    if getattr(args, "strategy", None):
+        overrides["strategy"] = {"name": args.strategy}
+    return merge(config, overrides, "command line")
+
+
+def cmd_train(args) -> int:
+    from edgs.train.config import load_config
+    from edgs.train.trainer import train
+
+    base = None
+    run_config = Path(args.out) / "config.yaml"
+    if args.resume and run_config.is_file():
+        base = load_config(run_config)  # the run's own values; flags given now override them
+    config = config_from_args(args, base)
+    if not config.scene:
+        raise EdgsError("edgs train: no scene given")
+    metrics = train(config, resume=args.resume, progress=not args.quiet)
+    _print_summary(metrics, Path(config.out))
+    return 0
+
+
+def _print_summary(metrics: dict, out: Path) -> None:
+    test = metrics["test"]
+    fmt = lambda v, f: "n/a" if v is None else format(v, f)  # noqa: E731
+    print(f"test PSNR {fmt(test['psnr'], '.2f')} dB  SSIM {fmt(test['ssim'], '.4f')}  "
+          f"LPIPS {fmt(test['lpips'], '.4f')}  ({metrics['num_gaussians']} Gaussians, {metrics['steps']} steps, "
+          f"{metrics['seconds']['total']:.1f} s incl. init)")
+    if test["lpips"] is None and metrics.get("lpips_reason"):
+        print(f"LPIPS: {metrics['lpips_reason']}")
+    print(f"run folder: {out}")
+
+
+def cmd_eval(args) -> int:
+    from edgs.eval.protocol import evaluate_run_dir
+
+    metrics = evaluate_run_dir(args.run_dir, args.lpips_weights or "", args.device)
+    test = metrics["test"]
+    print(f"test PSNR {test['psnr']:.2f} dB  SSIM {test['ssim']:.4f}  "
+          f"LPIPS {'n/a' if test['lpips'] is None else format(test['lpips'], '.4f')}  "
+          f"({metrics.get('num_test_views', len(metrics.get('per_view', [])))} views)")
+    if test["lpips"] is None:
+        print(f"LPIPS: {metrics.get('lpips_reason', '')}")
+    return 0
+
+
+def edgs_init_available() -> bool:
+    try:
+        import edgs.init.pipeline  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def demo_config(out: Path, scene_dir: Path, init: str, steps: int, seed: int):
+    from edgs.train.config import TrainConfig, merge
+
+    return merge(TrainConfig(), {
+        "scene": str(scene_dir), "out": str(out / "run"), "steps": steps, "seed": seed,
+        "scale_schedule": True, "checkpoint_every": 0,
+        "init": {"method": init},
+        "eval": {"steps": [], "every": max(1, steps // 6), "convergence_views": 2},
+    }, "demo")
+
+
+def cmd_demo(args) -> int:
+    from edgs.scene.synthetic import write_scene
+    from edgs.train.trainer import train
+
+    t0 = time.perf_counter()
+    out = Path(args.out)
+    scene_dir = out / "scene"
+    init = args.init or ("edgs" if edgs_init_available() else "sfm")
+    print(f"[demo] generating a scene: {args.views} views at {args.width}x{args.height} -> {scene_dir}")
+    write_scene(scene_dir, n_views=args.views, width=args.width, height=args.height, seed=args.seed,
+                formats=("colmap",))
+    config = demo_config(out, scene_dir / "colmap", init, args.steps, args.seed)
+    print(f"[demo] init '{init}', {args.steps} steps, strategy none (EDGS)")
+    metrics = train(config, progress=not args.quiet)
+    _print_summary(metrics, Path(config.out))
+    print(f"[demo] done in {time.perf_counter() - t0:.1f} s")
+    return 0

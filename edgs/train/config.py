@@ -1,0 +1,267 @@
+"""Typed training configs (nerfstudio style): one dataclass per concern, defaults = the paper.
+
+Every value is saved with a run (`RUN_DIR/config.yaml`) and can be loaded back with
+`load_config` (YAML or JSON, nested dicts with the field names below; unknown keys are
+an error so that a typo never silently falls back to a default).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from edgs.errors import EdgsError
+
+# The authors' absolute step thresholds refer to their 30k-step schedule.
+REFERENCE_STEPS = 30_000
+
+
+@dataclass
+class OptimConfig:
+    """Adam, one optimiser per parameter group, standard 3DGS learning rates.
+
+    The position learning rate is multiplied by the scene extent (normalised frame) and
+    decays exponentially from `means_lr` to `means_lr_final` over `means_lr_decay_steps`
+    (the Inria/EDGS code uses 30k whatever the run length; 0 means: over this run).
+    """
+
+    means_lr: float = 1.6e-4
+    means_lr_final: float = 1.6e-6
+    means_lr_decay_steps: int = REFERENCE_STEPS
+    sh0_lr: float = 2.5e-3
+    shN_lr: float = 2.5e-3 / 20.0
+    opacities_lr: float = 2.5e-2  # EDGS / Inria; gsplat's simple_trainer uses 5e-2
+    scales_lr: float = 5e-3
+    quats_lr: float = 1e-3
+    eps: float = 1e-15
+
+
+@dataclass
+class LossConfig:
+    """loss = (1 - ssim_lambda) L1 + ssim_lambda (1 - SSIM), SSIM with an 11x11 Gaussian window, sigma 1.5.
+
+    With --strategy mcmc the 3DGS-MCMC regularisers are added:
+    opacity_reg * mean(opacity) + scale_reg * mean(scale) (both 0.01 in gsplat's MCMC setup).
+    """
+
+    ssim_lambda: float = 0.2
+    opacity_reg: float = 0.0
+    scale_reg: float = 0.0
+
+
+@dataclass
+class EdgsScheduleConfig:
+    """What EDGS does instead of densification (--strategy none), as in the authors' code.
+
+    Every `prune_every` steps until `prune_until` remove Gaussians with opacity below
+    `prune_opacity`; every `opacity_decay_every` steps until `opacity_decay_until` subtract
+    `opacity_decay` from every opacity logit; for the first `means_lr_cap_until` steps the
+    position LR is capped at its value at that step. Set a step value to 0 to switch a rule off.
+    """
+
+    prune_opacity: float = 0.005
+    prune_every: int = 1
+    prune_until: int = 15_000
+    opacity_decay: float = math.log(1.0 / 0.99)
+    opacity_decay_every: int = 10
+    opacity_decay_until: int = 15_000
+    means_lr_cap_until: int = 8_000
+
+
+@dataclass
+class DefaultStrategyConfig:
+    """gsplat DefaultStrategy (3DGS adaptive density control) with gsplat's defaults.
+
+    `fix_opacity_reset`: gsplat 1.5.3 never performs the opacity reset (an operator-precedence
+    slip in its `step % reset_every == 0 & step > 0`); True performs it as 3DGS does.
+    """
+
+    prune_opa: float = 0.005
+    grow_grad2d: float = 0.0002
+    grow_scale3d: float = 0.01
+    grow_scale2d: float = 0.05
+    prune_scale3d: float = 0.1
+    prune_scale2d: float = 0.15
+    refine_start_iter: int = 500
+    refine_stop_iter: int = 15_000
+    reset_every: int = 3_000
+    refine_every: int = 100
+    absgrad: bool = False
+    fix_opacity_reset: bool = True
+
+
+@dataclass
+class MCMCStrategyConfig:
+    """gsplat MCMCStrategy (3DGS-MCMC) with gsplat's defaults; CPU ops are ours."""
+
+    cap_max: int = 1_000_000
+    noise_lr: float = 5e5
+    refine_start_iter: int = 500
+    refine_stop_iter: int = 25_000
+    refine_every: int = 100
+    min_opacity: float = 0.005
+    opacity_reg: float = 0.01
+    scale_reg: float = 0.01
+    init_opacity: float = 0.5
+
+
+@dataclass
+class StrategyConfig:
+    """Which density control: 'none' (EDGS), '3dgs' (gsplat DefaultStrategy) or 'mcmc'."""
+
+    name: str = "none"
+    edgs: EdgsScheduleConfig = field(default_factory=EdgsScheduleConfig)
+    default: DefaultStrategyConfig = field(default_factory=DefaultStrategyConfig)
+    mcmc: MCMCStrategyConfig = field(default_factory=MCMCStrategyConfig)
+
+
+@dataclass
+class InitSpec:
+    """How the Gaussians start: 'edgs' (dense correspondences), 'sfm' (scene.points),
+    'random' (num_random uniform points in the camera/points box) or 'ply' (ply_path).
+
+    `edgs` holds overrides of edgs.init.config.InitConfig fields (a dict, applied by name).
+    """
+
+    method: str = "edgs"
+    ply_path: str = ""
+    num_random: int = 100_000
+    random_scale_neighbours: int = 3
+    edgs: dict = field(default_factory=dict)
+
+
+@dataclass
+class EvalConfig:
+    """3DGS protocol: test renders saved as 8-bit PNG and scored from those files.
+
+    During training a cheap evaluation runs at `steps` (plus the last step) on at most
+    `convergence_views` test views, rendered in memory (not via PNG), for convergence.csv.
+    """
+
+    steps: list[int] = field(default_factory=lambda: [7_000, 30_000])
+    every: int = 0
+    convergence_views: int = 4
+    lpips_weights: str = ""
+    lpips_input_range: str = "zero_one"  # the 3DGS protocol feeds [0,1] images to LPIPS
+    save_renders: bool = True
+
+
+@dataclass
+class TrainConfig:
+    """A complete training run."""
+
+    scene: str = ""
+    out: str = ""
+    scene_format: str = ""
+    data_factor: int = 1
+    steps: int = REFERENCE_STEPS
+    seed: int = 0
+    device: str = "auto"
+    sh_degree: int = 3
+    sh_degree_interval: int = 1_000
+    random_background: bool = False
+    scale_schedule: bool = False  # scale every step threshold by steps / 30000
+    checkpoint_every: int = 1_000
+    keep_checkpoints: int = 1
+    log_every: int = 10
+    init: InitSpec = field(default_factory=InitSpec)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    strategy: StrategyConfig = field(default_factory=StrategyConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+
+    def scaled_step(self, reference_step: int) -> int:
+        """A step threshold from the authors' 30k schedule, scaled when `scale_schedule`."""
+        if not self.scale_schedule or reference_step <= 0:
+            return int(reference_step)
+        return max(1, int(round(reference_step * self.steps / REFERENCE_STEPS)))
+
+
+# -- (de)serialisation --------------------------------------------------------------
+def to_dict(config: Any) -> dict:
+    return dataclasses.asdict(config)
+
+
+def from_dict(cls, data: dict, where: str = "config"):
+    """Build dataclass `cls` from a nested dict; unknown keys raise EdgsError."""
+    if not isinstance(data, dict):
+        raise EdgsError(f"{where}: expected a mapping, got {type(data).__name__}")
+    known = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(known))
+    if unknown:
+        raise EdgsError(f"{where}: unknown key(s) {', '.join(unknown)} for {cls.__name__}")
+    kwargs = {}
+    hints = _resolved_types(cls)
+    for name, value in data.items():
+        sub = hints.get(name)
+        if dataclasses.is_dataclass(sub) and isinstance(value, dict):
+            kwargs[name] = from_dict(sub, value, f"{where}.{name}")
+        else:
+            kwargs[name] = value
+    return cls(**kwargs)
+
+
+def _resolved_types(cls) -> dict:
+    import typing
+
+    return typing.get_type_hints(cls)
+
+
+def merge(config, overrides: dict, where: str = "config"):
+    """A copy of dataclass `config` with the nested `overrides` applied (unknown keys raise)."""
+    if not isinstance(overrides, dict):
+        raise EdgsError(f"{where}: expected a mapping, got {type(overrides).__name__}")
+    known = {f.name for f in dataclasses.fields(config)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise EdgsError(f"{where}: unknown key(s) {', '.join(unknown)} for {type(config).__name__}")
+    changes = {}
+    for name, value in overrides.items():
+        current = getattr(config, name)
+        if dataclasses.is_dataclass(current) and isinstance(value, dict):
+            changes[name] = merge(current, value, f"{where}.{name}")
+        else:
+            changes[name] = value
+    return dataclasses.replace(config, **changes)
+
+
+def save_config(config: TrainConfig, path: str | Path) -> None:
+    """Write YAML (or JSON when the name ends in .json), atomically."""
+    import os
+
+    path = Path(path)
+    data = to_dict(config)
+    if path.suffix == ".json":
+        text = json.dumps(data, indent=2)
+    else:
+        import yaml
+
+        text = yaml.safe_dump(data, sort_keys=False)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def load_config_dict(path: str | Path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise EdgsError(f"{path}: config file not found")
+    text = path.read_text()
+    try:
+        if path.suffix == ".json":
+            data = json.loads(text)
+        else:
+            import yaml
+
+            data = yaml.safe_load(text)
+    except Exception as exc:  # yaml/json raise several types
+        raise EdgsError(f"{path}: cannot parse config ({exc})") from exc
+    return data or {}
+
+
+def load_config(path: str | Path, base: TrainConfig | None = None) -> TrainConfig:
+    """TrainConfig from a YAML/JSON file (partial files override `base` or the defaults)."""
+    return merge(base or TrainConfig(), load_config_dict(path), str(path))

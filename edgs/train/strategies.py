@@ -1,0 +1,280 @@
+"""Density-control strategies, all with gsplat's interface.
+
+Parameters live in a `torch.nn.ParameterDict` keyed like gsplat's trainer:
+means (N,3), quats (N,4) wxyz, scales (N,3) log, opacities (N,) logit, sh0 (N,1,3), shN (N,K-1,3),
+with one Adam per key in `optimizers` (a dict with the same keys).
+
+* `EdgsStrategy` (--strategy none): no densification; prune low opacity every step and decay the
+  opacity logits until step 15k (the EDGS authors' schedule).
+* `DefaultStrategy3DGS` (--strategy 3dgs): gsplat's DefaultStrategy, plus the opacity reset that
+  gsplat 1.5.3 skips (configurable).
+* `MCMCStrategyCPU` (--strategy mcmc): gsplat's MCMCStrategy; on CUDA tensors it runs gsplat's own
+  kernels, on the CPU our implementation of the relocation (3DGS-MCMC, Kheradmand et al. 2024,
+  Eq. 9) and of the position noise.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, Callable
+
+import torch
+from gsplat.strategy import DefaultStrategy, MCMCStrategy
+
+from edgs.train.config import TrainConfig
+
+Params = torch.nn.ParameterDict
+
+
+# -- parameter / optimiser surgery ------------------------------------------------------
+@torch.no_grad()
+def replace_params(
+    params: Params,
+    optimizers: dict[str, torch.optim.Optimizer],
+    param_fn: Callable[[str, torch.Tensor], torch.Tensor],
+    state_fn: Callable[[str, torch.Tensor], torch.Tensor],
+    names: list[str] | None = None,
+) -> None:
+    """Swap each parameter for `param_fn(name, p)` and map its Adam moments with `state_fn(key, v)`."""
+    for name in names or list(params.keys()):
+        old = params[name]
+        new = torch.nn.Parameter(param_fn(name, old.detach()), requires_grad=old.requires_grad)
+        params[name] = new
+        optimizer = optimizers.get(name)
+        if optimizer is None:
+            continue
+        state = optimizer.state.pop(old, {})
+        for key in list(state.keys()):
+            if key != "step":
+                state[key] = state_fn(key, state[key])
+        optimizer.param_groups[0]["params"] = [new]
+        if state:
+            optimizer.state[new] = state
+
+
+@torch.no_grad()
+def remove_gaussians(params: Params, optimizers: dict, remove: torch.Tensor) -> int:
+    """Delete the Gaussians where the bool mask `remove` (N,) is True; returns how many."""
+    n_removed = int(remove.sum())
+    if n_removed == 0:
+        return 0
+    keep = ~remove
+    replace_params(params, optimizers, lambda _n, p: p[keep], lambda _k, v: v[keep])
+    return n_removed
+
+
+# -- 3DGS-MCMC relocation ----------------------------------------------------------------
+def binomial_table(n_max: int = 51) -> torch.Tensor:
+    """(n_max, n_max) table of C(n, k) (0 above the diagonal), float64."""
+    table = torch.zeros(n_max, n_max, dtype=torch.float64)
+    for n in range(n_max):
+        for k in range(n + 1):
+            table[n, k] = math.comb(n, k)
+    return table
+
+
+def relocation_update(
+    opacities: torch.Tensor, scales: torch.Tensor, counts: torch.Tensor, n_max: int = 51
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Opacity and scale of each of N copies that together replace one Gaussian (MCMC Eq. 9).
+
+    opacities (M,) in (0,1), scales (M,3) linear, counts (M,) int >= 1 (copies incl. the original).
+    new_opacity = 1 - (1 - o)^(1/N);
+    new_scale = o / (sum_{i=1..N} sum_{k=0..i-1} C(i-1,k) (-1)^k new_opacity^(k+1) / sqrt(k+1)) * scale.
+    The double sum is evaluated as sum_k (-1)^k C(N, k+1) new_o^(k+1) / sqrt(k+1) (hockey-stick
+    identity sum_{i=k+1..N} C(i-1,k) = C(N,k+1)), in float64. N is clipped to n_max - 1.
+    """
+    dtype = opacities.dtype
+    o = opacities.to(torch.float64)
+    n = counts.to(torch.int64).clamp(1, n_max - 1)
+    new_o = 1.0 - torch.pow(1.0 - o, 1.0 / n.to(torch.float64))
+    table = binomial_table(n_max).to(o.device)
+    denom = torch.zeros_like(o)
+    power = torch.ones_like(o)
+    for k in range(int(n.max()) if n.numel() else 0):
+        power = power * new_o
+        coeff = table[n, k + 1]  # C(N, k+1), 0 once k+1 > N
+        denom = denom + ((-1.0) ** k) * coeff * power / math.sqrt(k + 1)
+    factor = o / denom
+    new_scales = scales.to(torch.float64) * factor[:, None]
+    return new_o.to(dtype), new_scales.to(scales.dtype)
+
+
+def quat_to_rotmat(quats: torch.Tensor) -> torch.Tensor:
+    """(N,4) wxyz (any norm) -> (N,3,3) rotation matrices."""
+    w, x, y, z = torch.nn.functional.normalize(quats, dim=-1).unbind(-1)
+    return torch.stack(
+        [
+            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+        ],
+        dim=-1,
+    ).reshape(-1, 3, 3)
+
+
+@torch.no_grad()
+def _sample_by_opacity(weights: torch.Tensor, n: int) -> torch.Tensor:
+    return torch.multinomial(weights, n, replacement=True)
+
+
+@torch.no_grad()
+def mcmc_relocate(params: Params, optimizers: dict, min_opacity: float) -> int:
+    """Move dead Gaussians (opacity <= min_opacity) onto live ones sampled by opacity."""
+    opacities = torch.sigmoid(params["opacities"].detach())
+    dead = opacities <= min_opacity
+    dead_ids = dead.nonzero(as_tuple=True)[0]
+    alive_ids = (~dead).nonzero(as_tuple=True)[0]
+    if len(dead_ids) == 0 or len(alive_ids) == 0:
+        return 0
+    sampled = alive_ids[_sample_by_opacity(opacities[alive_ids], len(dead_ids))]
+    _split_sampled(params, optimizers, sampled, opacities, min_opacity, dead_ids)
+    return len(dead_ids)
+
+
+@torch.no_grad()
+def mcmc_add(params: Params, optimizers: dict, n_new: int, min_opacity: float) -> int:
+    """Append n_new copies of Gaussians sampled by opacity (their opacity/scale shared out)."""
+    if n_new <= 0:
+        return 0
+    opacities = torch.sigmoid(params["opacities"].detach())
+    sampled = _sample_by_opacity(opacities, n_new)
+    _split_sampled(params, optimizers, sampled, opacities, min_opacity, None)
+    return n_new
+
+
+def _split_sampled(params, optimizers, sampled, opacities, min_opacity, targets) -> None:
+    """Give every sampled source its share (relocation_update) and copy it onto `targets`
+    (existing dead slots) or onto new slots appended at the end (targets None)."""
+    counts = torch.bincount(sampled, minlength=len(opacities))[sampled] + 1
+    new_o, new_s = relocation_update(opacities[sampled], torch.exp(params["scales"].detach()[sampled]), counts)
+    eps = torch.finfo(torch.float32).eps
+    new_o = new_o.clamp(min_opacity, 1.0 - eps)
+
+    def param_fn(name: str, p: torch.Tensor) -> torch.Tensor:
+        p = p.clone()
+        if name == "opacities":
+            p[sampled] = torch.logit(new_o).to(p.dtype)
+        elif name == "scales":
+            p[sampled] = torch.log(new_s).to(p.dtype)
+        if targets is None:
+            return torch.cat([p, p[sampled]])
+        p[targets] = p[sampled]
+        return p
+
+    def state_fn(_key: str, v: torch.Tensor) -> torch.Tensor:
+        v = v.clone()
+        v[sampled] = 0
+        if targets is None:
+            return torch.cat([v, torch.zeros_like(v[sampled])])
+        v[targets] = 0
+        return v
+
+    replace_params(params, optimizers, param_fn, state_fn)
+
+
+@torch.no_grad()
+def mcmc_inject_noise(params: Params, scale: float) -> None:
+    """means += Sigma @ (eps * sigmoid(100 (1 - o - 0.995)) * scale), eps ~ N(0, I), Sigma = R S^2 R^T."""
+    opacities = torch.sigmoid(params["opacities"].detach())
+    scales = torch.exp(params["scales"].detach())
+    R = quat_to_rotmat(params["quats"].detach())
+    covariance = R @ torch.diag_embed(scales * scales) @ R.transpose(1, 2)
+    gate = torch.sigmoid(100.0 * ((1.0 - opacities) - 0.995))
+    noise = torch.randn_like(params["means"]) * gate[:, None] * scale
+    params["means"].add_(torch.einsum("nij,nj->ni", covariance, noise))
+
+
+# -- strategies ------------------------------------------------------------------------
+class EdgsStrategy:
+    """EDGS without densification: prune opacity < threshold, decay the opacity logits.
+
+    Gaussian count only ever shrinks. Step thresholds come from the (possibly scaled) config.
+    """
+
+    def __init__(self, prune_opacity, prune_every, prune_until, decay, decay_every, decay_until):
+        self.prune_opacity = prune_opacity
+        self.prune_every = prune_every
+        self.prune_until = prune_until
+        self.decay = decay
+        self.decay_every = decay_every
+        self.decay_until = decay_until
+
+    def initialize_state(self, scene_scale: float = 1.0) -> dict[str, Any]:
+        return {"pruned": 0}
+
+    def check_sanity(self, params, optimizers) -> None:
+        assert set(optimizers) == {k for k, p in params.items() if p.requires_grad}
+
+    def step_pre_backward(self, params, optimizers, state, step, info) -> None:
+        pass
+
+    @torch.no_grad()
+    def step_post_backward(self, params, optimizers, state, step, info, **_ignored) -> None:
+        if self.prune_every > 0 and step < self.prune_until and step % self.prune_every == 0:
+            low = torch.sigmoid(params["opacities"]) < self.prune_opacity
+            if bool(low.all()):  # never delete the whole model
+                low[torch.argmax(params["opacities"])] = False
+            state["pruned"] += remove_gaussians(params, optimizers, low)
+        if self.decay_every > 0 and step < self.decay_until and step % self.decay_every == 0 and step > 0:
+            params["opacities"].sub_(self.decay)
+
+
+class DefaultStrategy3DGS(DefaultStrategy):
+    """gsplat's DefaultStrategy; `fix_opacity_reset` performs the 3DGS opacity reset
+    (to 2 x prune_opa every reset_every steps before refine_stop_iter) that gsplat 1.5.3 skips."""
+
+    fix_opacity_reset: bool = True
+
+    def step_post_backward(self, params, optimizers, state, step, info, packed=False, **_ignored):
+        super().step_post_backward(params, optimizers, state, step, info, packed=packed)
+        if self.fix_opacity_reset and 0 < step < self.refine_stop_iter and step % self.reset_every == 0:
+            reset_opacities(params, optimizers, 2.0 * self.prune_opa)
+
+
+@torch.no_grad()
+def reset_opacities(params: Params, optimizers: dict, value: float) -> None:
+    """Clamp opacities to at most `value` and zero their Adam moments."""
+    cap = math.log(value / (1.0 - value))
+    replace_params(params, optimizers, lambda _n, p: p.clamp(max=cap), lambda _k, v: torch.zeros_like(v),
+                   names=["opacities"])
+
+
+class MCMCStrategyCPU(MCMCStrategy):
+    """gsplat's MCMCStrategy; on CPU tensors the relocation, growth and noise are ours."""
+
+    def step_post_backward(self, params, optimizers, state, step, info, lr, **_ignored):
+        if params["means"].is_cuda:
+            return super().step_post_backward(params, optimizers, state, step, info, lr)
+        if self.refine_start_iter < step < self.refine_stop_iter and step % self.refine_every == 0:
+            mcmc_relocate(params, optimizers, self.min_opacity)
+            n = len(params["means"])
+            mcmc_add(params, optimizers, max(0, min(self.cap_max, int(1.05 * n)) - n), self.min_opacity)
+        mcmc_inject_noise(params, lr * self.noise_lr)
+
+
+def build_strategy(config: TrainConfig):
+    """The strategy object for config.strategy.name with config's (possibly scaled) thresholds."""
+    name = config.strategy.name
+    s = config.scaled_step
+    if name == "none":
+        e = config.strategy.edgs
+        return EdgsStrategy(e.prune_opacity, e.prune_every, s(e.prune_until), e.opacity_decay,
+                            e.opacity_decay_every, s(e.opacity_decay_until))
+    if name == "3dgs":
+        d = config.strategy.default
+        strategy = DefaultStrategy3DGS(
+            prune_opa=d.prune_opa, grow_grad2d=d.grow_grad2d, grow_scale3d=d.grow_scale3d,
+            grow_scale2d=d.grow_scale2d, prune_scale3d=d.prune_scale3d, prune_scale2d=d.prune_scale2d,
+            refine_start_iter=s(d.refine_start_iter), refine_stop_iter=s(d.refine_stop_iter),
+            reset_every=s(d.reset_every), refine_every=d.refine_every, absgrad=d.absgrad,
+        )
+        strategy.fix_opacity_reset = d.fix_opacity_reset
+        return strategy
+    if name == "mcmc":
+        m = config.strategy.mcmc
+        return MCMCStrategyCPU(cap_max=m.cap_max, noise_lr=m.noise_lr, refine_start_iter=s(m.refine_start_iter),
+                               refine_stop_iter=s(m.refine_stop_iter), refine_every=m.refine_every,
+                               min_opacity=m.min_opacity)
+    from edgs.errors import EdgsError
+
+    raise EdgsError(f"unknown strategy '{name}' (choose none, 3dgs or mcmc)")

@@ -1,0 +1,46 @@
+"""Shared fixtures: a small generated scene on disk (all formats) and the ../shared scenes."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+SHARED_SCENES = Path(__file__).resolve().parents[1].parent / "shared" / "scenes"
+
+
+@dataclass
+class GeneratedSceneDir:
+    """A scene written by edgs.scene.synthetic.write_scene.
+
+    root: the folder (colmap/, blender/, transforms/, llff/, depth/, cameras.json, world.json);
+    world: the SyntheticWorld (analytic truth); cameras: the true pinhole cameras (sorted by name);
+    n_views, width, height, seed, test_every: what it was generated with.
+    """
+
+    root: Path
+    world: object
+    cameras: list
+    n_views: int
+    width: int
+    height: int
+    seed: int
+    test_every: int = 8
+
+
+@pytest.fixture(scope="session")
+def generated_scene_dir(tmp_path_factory) -> GeneratedSceneDir:
+    """24 views of 128x96, written once per test session in every format."""
+    from edgs.scene.synthetic import load_true_cameras, load_world, write_scene
+
+    root = tmp_path_factory.mktemp("generated_scene")
+    write_scene(root, n_views=24, width=128, height=96, seed=0, formats=("colmap", "blender", "transforms", "llff"))
+    return GeneratedSceneDir(root, load_world(root), load_true_cameras(root), 24, 128, 96, 0)
+
+
+@pytest.fixture(scope="session")
+def shared_scenes() -> Path:
+    """/work/shared/scenes (../shared/scenes next to the repository); skips when absent."""
+    if not SHARED_SCENES.is_dir():
+        pytest.skip("../shared/scenes not present")
+    return SHARED_SCENES

@@ -1,0 +1,319 @@
+"""The bench harness machinery with an injected fake runner: resumability, report numbers
+parsed back and compared with the result files, plots, time to target, noise injection,
+the motion tracker. (The real trainer is exercised in test_bench_real.py.)"""
+from __future__ import annotations
+
+import json
+import math
+import re
+
+import numpy as np
+import pytest
+import torch
+
+from edgs.bench import report as report_mod
+from edgs.bench.curves import time_to_target
+from edgs.bench.initpost import add_noise, duplicate
+from edgs.bench.motion import MotionTracker
+from edgs.bench.runner import ResultStore, run_suite
+from edgs.bench.scenes import SceneSpec
+from edgs.bench.suites import BUDGETS, SUITES, select_configs
+from edgs.gaussians import Gaussians, sh0_to_rgb
+
+
+# -- time to target -----------------------------------------------------------------
+def test_time_to_target_interpolates_first_crossing():
+    curve = [(0.0, 20.0), (10.0, 30.0), (20.0, 28.0), (30.0, 35.0)]
+    assert time_to_target(curve, 25.0) == pytest.approx(5.0)
+    assert time_to_target(curve, 30.0) == pytest.approx(10.0)
+    # 32 is first reached between t=20 (28) and t=30 (35): 20 + 4/7 * 10
+    assert time_to_target(curve, 32.0) == pytest.approx(20.0 + 40.0 / 7.0)
+    assert time_to_target(curve, 36.0) is None
+    assert time_to_target(curve, 10.0) == 0.0  # already reached at the first evaluation
+    lpips = [(1.0, 0.5), (3.0, 0.3)]
+    assert time_to_target(lpips, 0.4, higher_is_better=False) == pytest.approx(2.0)
+    assert time_to_target([], 1.0) is None
+
+
+# -- init post-processing -----------------------------------------------------------
+def _gaussians(n: int, seed: int = 0) -> Gaussians:
+    g = torch.Generator().manual_seed(seed)
+    return Gaussians.create(torch.rand(n, 3, generator=g) * 4 - 2, torch.rand(n, 3, generator=g),
+                            torch.full((n,), 0.01), sh_degree=1)
+
+
+def test_noise_has_requested_sigma():
+    g = _gaussians(100_000)
+    world_per_unit = 3.0
+    out = add_noise(g, sigma_means=0.05, sigma_colors=0.2, world_per_unit=world_per_unit, seed=1)
+    dx = (out.means - g.means).double().flatten()
+    dc = (sh0_to_rgb(out.sh0) - sh0_to_rgb(g.sh0)).double().flatten()
+    # 300k samples: the std of the sample std is ~ sigma / sqrt(2 * 3e5) ~ 0.13 %
+    assert dx.std().item() == pytest.approx(0.05 * world_per_unit, rel=0.01)
+    assert abs(dx.mean().item()) < 4 * 0.15 / math.sqrt(dx.numel())
+    assert dc.std().item() == pytest.approx(0.2, rel=0.01)
+    # Gaussian, not uniform: the excess kurtosis of a normal is 0 (uniform: -1.2)
+    z = (dx - dx.mean()) / dx.std()
+    assert abs((z ** 4).mean().item() - 3.0) < 0.05
+    assert torch.equal(out.log_scales, g.log_scales) and torch.equal(out.shN, g.shN)
+    only_pos = add_noise(g, sigma_means=0.1, seed=2)
+    assert torch.equal(only_pos.sh0, g.sh0)
+
+
+def test_duplicate_counts_and_noise():
+    g = _gaussians(2000)
+    out = duplicate(g, 10, sigma_means=1e-3, world_per_unit=2.0, seed=0)
+    assert len(out) == 20_000
+    base = g.means.repeat_interleave(10, dim=0)
+    assert (out.means - base).std().item() == pytest.approx(2e-3, rel=0.03)
+    assert torch.equal(out.sh0, g.sh0.repeat_interleave(10, dim=0))
+
+
+# -- motion -------------------------------------------------------------------------
+def test_motion_tracker_known_paths_through_prune_and_split():
+    """Straight-line motion; at step 20 the strategy prunes 50 Gaussians (survivors keep their
+    order) and splits 30 others (parent removed, two children appended near it)."""
+    rng = np.random.default_rng(0)
+    n = 500
+    start = rng.uniform(-1, 1, (n, 3))
+    colors = rng.uniform(0, 1, (n, 3))
+    velocity = rng.normal(size=(n, 3)) * 1e-4
+    tracker = MotionTracker(subset=n, every=1, lost_distance=0.02, align_tolerance=0.003, seed=0)
+    tracker.start(start, colors)
+    steps, split_at = 40, 20
+    perm = rng.permutation(n)
+    pruned, split = perm[:50], perm[50:80]
+    survivors = np.setdiff1d(np.arange(n), np.concatenate([pruned, split]))  # sorted: order kept
+    offsets = rng.normal(size=(2, 30, 3)) * 0.005  # children near their parent
+    for t in range(1, steps + 1):
+        pos = start + velocity * t
+        if t < split_at:
+            tracker.update(t, pos, colors)
+            continue
+        parent_pos = start[split] + velocity[split] * split_at
+        children = [parent_pos + offsets[c] + velocity[split] * (t - split_at) for c in range(2)]
+        tracker.update(t, np.concatenate([pos[survivors], *children]),
+                       np.concatenate([colors[survivors], colors[split], colors[split]]))
+    res = tracker.result()
+    assert res["alive"] == n - 50  # pruned ones dropped, split ones followed to a child
+    disp = np.array(res["values"]["displacement_position"])
+    path = np.array(res["values"]["trajectory_position"])
+    # survivors: straight lines, trajectory == displacement == |v| T
+    expected = np.linalg.norm(velocity[survivors] * steps, axis=1)
+    kept = np.isin(tracker.index[tracker.alive], np.arange(len(survivors)))
+    np.testing.assert_allclose(np.sort(disp[kept]), np.sort(expected), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(np.sort(path[kept]), np.sort(expected), rtol=1e-9, atol=1e-12)
+    # split ones: |v| per step before and after, plus the jump from the parent (step 19) to the
+    # nearer child (step 20); displacement = from the start to where the child ends
+    speed = np.linalg.norm(velocity[split], axis=1)
+    jump = np.linalg.norm(velocity[split][None] + offsets, axis=2)  # (2 children, 30)
+    child = jump.argmin(axis=0)
+    expected_path = speed * (split_at - 1) + jump.min(axis=0) + speed * (steps - split_at)
+    end = start[split] + velocity[split] * steps + offsets[child, np.arange(30)]
+    expected_disp = np.linalg.norm(end - start[split], axis=1)
+    assert (~kept).sum() == 30
+    np.testing.assert_allclose(np.sort(path[~kept]), np.sort(expected_path), rtol=1e-9)
+    np.testing.assert_allclose(np.sort(disp[~kept]), np.sort(expected_disp), rtol=1e-9)
+    assert max(res["values"]["trajectory_color"]) == 0.0
+
+
+def test_motion_tracker_zigzag_trajectory_longer_than_displacement():
+    tracker = MotionTracker(subset=1, every=1)
+    tracker.start(np.zeros((1, 3)), np.zeros((1, 3)))
+    for t in range(1, 11):  # +-0.01 zig-zag in x: ends where it started after 10 steps
+        tracker.update(t, np.array([[0.01 * (t % 2), 0, 0]]), np.zeros((1, 3)))
+    res = tracker.result()
+    assert res["values"]["displacement_position"][0] == pytest.approx(0.0)
+    assert res["values"]["trajectory_position"][0] == pytest.approx(0.1)
+
+
+# -- fake runner ------------------------------------------------------------------
+class FakeRunner:
+    """Deterministic outputs: PSNR(t) = top - 10 exp(-t / tau), per recipe; counts calls."""
+
+    def __init__(self, has_roma: bool = False):
+        self.calls: list[str] = []
+        self.has_roma = has_roma
+
+    def capabilities(self):
+        return {"roma": (self.has_roma, "RoMa weights not found (fake)")}
+
+    def __call__(self, job):
+        self.calls.append(f"{job.suite}/{job.scene.name}/{job.config.name}")
+        r = job.recipe()
+        h = int(job.fingerprint()[:6], 16)
+        top = 25.0 + (h % 500) / 100.0 + (2.0 if r["init"] == "edgs" else 0.0)
+        tau = 5.0 + (h % 7)
+        init_s = 3.0 if r["init"] == "edgs" else 0.1
+        steps = job.budget.steps
+        curve = []
+        for step in range(0, steps + 1, job.budget.eval_every):
+            t = init_s + 0.5 * step
+            p = top - 10.0 * math.exp(-t / tau)
+            curve.append({"step": step, "seconds": t, "loss": 0.1, "psnr": p, "ssim": p / 40.0,
+                          "num_gaussians": 1000 + step})
+        total = curve[-1]["seconds"]
+        return {"metrics": {"psnr": top - 0.3, "ssim": top / 40.0 - 0.01, "lpips": 0.3 - top / 200.0},
+                "num_gaussians": 1000 + steps + (h % 100), "steps": steps,
+                "seconds": {"init": init_s, "train": total - init_s, "total": total}, "curve": curve}
+
+
+def _specs():
+    return [SceneSpec(name="alpha", path="/nonexistent/alpha"), SceneSpec(name="beta", path="/nonexistent/beta")]
+
+
+def test_finished_configurations_are_not_recomputed(tmp_path):
+    store = ResultStore(tmp_path / "bench")
+    budget = BUDGETS["tiny"]
+    runner = FakeRunner()
+    main = SUITES["main"]
+    s1 = run_suite(main, _specs(), budget, store, runner, progress=False)
+    n_jobs = len(main.configs) * 2
+    assert len(runner.calls) == n_jobs and s1.ran == n_jobs
+    s2 = run_suite(main, _specs(), budget, store, runner, progress=False)
+    assert len(runner.calls) == n_jobs and s2.kept == n_jobs
+    # the 3DGS baseline of another suite has the same recipe: copied, not retrained
+    comps = SUITES["components"]
+    s3 = run_suite(comps, _specs(), budget, store, runner, progress=False)
+    assert s3.reused == 2 and len(runner.calls) == n_jobs + (len(comps.configs) - 1) * 2
+    copied = store.load("components", "alpha", "3dgs")
+    original = store.load("main", "alpha", "3dgs")
+    assert copied["metrics"] == original["metrics"] and copied["reused_from"] == "main/3dgs"
+    # another budget is another result
+    before = len(runner.calls)
+    run_suite(select_configs(main, ["edgs"]), _specs()[:1], budget.with_steps(20), store, runner, progress=False)
+    assert len(runner.calls) == before + 1
+
+
+def test_failed_and_skipped_are_recorded_and_retried(tmp_path):
+    store = ResultStore(tmp_path / "bench")
+    budget = BUDGETS["tiny"]
+
+    class Broken(FakeRunner):
+        def __call__(self, job):
+            if job.config.name == "dis":
+                raise RuntimeError("matcher exploded")
+            return super().__call__(job)
+
+    runner = Broken()
+    summary = run_suite(SUITES["matchers"], _specs()[:1], budget, store, runner, progress=False)
+    assert summary.failed == 1 and summary.skipped == 1
+    assert store.load("matchers", "alpha", "roma")["reason"] == "RoMa weights not found (fake)"
+    assert "matcher exploded" in store.load("matchers", "alpha", "dis")["reason"]
+    assert sorted(runner.calls) == ["matchers/alpha/3dgs", "matchers/alpha/default"]
+    second = FakeRunner(has_roma=True)
+    run_suite(SUITES["matchers"], _specs()[:1], budget, store, second, progress=False)
+    assert store.load("matchers", "alpha", "dis")["status"] == "ok"
+    assert store.load("matchers", "alpha", "roma")["status"] == "ok"
+    assert sorted(second.calls) == ["matchers/alpha/dis", "matchers/alpha/roma"]  # only those retried
+
+
+def _parse_tables(text: str) -> dict[str, list[list[str]]]:
+    """{heading: rows} for the first markdown table under each ### heading."""
+    tables, heading = {}, None
+    for line in text.splitlines():
+        if line.startswith("#"):
+            heading = line.lstrip("#").strip()
+        elif line.startswith("| ") and heading is not None:
+            cells = [c.strip() for c in line.strip("|").split("|")]
+            tables.setdefault(heading, []).append(cells)
+    return tables
+
+
+def test_report_numbers_come_from_result_files(tmp_path):
+    store = ResultStore(tmp_path / "bench")
+    budget = BUDGETS["tiny"]
+    for name in ("main", "noise"):
+        run_suite(SUITES[name], _specs(), budget, store, FakeRunner(), progress=False, command="edgs bench test")
+    md = tmp_path / "docs" / "paper_results.md"
+    figures = tmp_path / "docs" / "figures"
+    report_mod.write_report(md, [SUITES["main"], SUITES["noise"]], store, ["alpha", "beta"], figures, "edgs bench test")
+    text = md.read_text()
+    tables = _parse_tables(text)
+    # per-scene tables: every cell equals the formatted value of the JSON
+    for scene in ("alpha", "beta"):
+        key = next(k for k in tables if k.startswith(f"main: {scene}"))
+        rows = {re.search(r"`(.+?)`", r[0]).group(1): r for r in tables[key][1:] if "`" in r[0]}
+        assert set(rows) == {c.name for c in SUITES["main"].configs}
+        for name, row in rows.items():
+            rec = json.loads((tmp_path / "bench" / "main" / scene / f"{name}.json").read_text())
+            assert float(row[1]) == pytest.approx(rec["metrics"]["psnr"], abs=0.005)
+            assert float(row[2]) == pytest.approx(rec["metrics"]["ssim"], abs=0.0005)
+            assert float(row[3]) == pytest.approx(rec["metrics"]["lpips"], abs=0.0005)
+            assert float(row[4]) == pytest.approx(rec["seconds"]["total"], abs=0.05)
+            assert int(row[6]) == rec["num_gaussians"]
+    # mean table (first "Mean over scenes" = main suite)
+    mean_rows = tables["main: mean over scenes"]
+    edgs_row = next(r for r in mean_rows if "`edgs`" in r[0])
+    psnrs = [json.loads((tmp_path / "bench" / "main" / s / "edgs.json").read_text())["metrics"]["psnr"]
+             for s in ("alpha", "beta")]
+    assert float(edgs_row[2]) == pytest.approx(sum(psnrs) / 2, abs=0.005)
+    # time to target: recomputed independently from the stored curves
+    rec = json.loads((tmp_path / "bench" / "main" / "alpha" / "edgs.json").read_text())
+    base = json.loads((tmp_path / "bench" / "main" / "alpha" / "3dgs.json").read_text())
+    target = base["curve"][-1]["psnr"]
+    t = None
+    pts = [(p["seconds"], p["psnr"]) for p in rec["curve"]]
+    for (t0, v0), (t1, v1) in zip(pts, pts[1:]):
+        if v0 < target <= v1:
+            t = t0 + (target - v0) / (v1 - v0) * (t1 - t0)
+            break
+    if pts[0][1] >= target:
+        t = pts[0][0]
+    fact = next(line for line in text.splitlines() if line.startswith("- main/alpha: EDGS (no densification) "))
+    if t is None:
+        assert "did not reach" in fact
+    else:
+        seconds = float(re.search(r"after ([0-9.]+) s", fact).group(1))
+        percent = float(re.search(r"s, ([0-9]+)% of", fact).group(1))
+        assert seconds == pytest.approx(t, abs=0.05)
+        assert percent == pytest.approx(100 * t / base["seconds"]["total"], abs=0.5)
+    # plots exist and are real PNGs with content, and are linked from the report
+    import matplotlib.image as mpimg
+
+    for name in ("bench_main_psnr_vs_time.png", "bench_noise_sweep.png"):
+        png = figures / name
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        img = mpimg.imread(png)
+        assert img.shape[0] > 100 and img.shape[1] > 100 and img[..., :3].std() > 0.01
+        assert f"](figures/{name})" in text
+    assert "Reading" in text and report_mod.READING_BEGIN in text
+
+
+def test_reading_section_survives_regeneration(tmp_path):
+    store = ResultStore(tmp_path / "bench")
+    run_suite(select_configs(SUITES["main"], ["edgs", "3dgs"]), _specs()[:1], BUDGETS["tiny"], store, FakeRunner(),
+              progress=False)
+    md = tmp_path / "r.md"
+    report_mod.write_report(md, [SUITES["main"]], store, ["alpha"], tmp_path / "fig", "cmd")
+    text = md.read_text().replace(report_mod.READING_PLACEHOLDER, "EDGS wins here because X.")
+    md.write_text(text)
+    report_mod.write_report(md, [SUITES["main"]], store, ["alpha"], tmp_path / "fig", "cmd")
+    assert "EDGS wins here because X." in md.read_text()
+
+
+def test_lpips_missing_is_reported_with_reason(tmp_path):
+    class NoLpips(FakeRunner):
+        def __call__(self, job):
+            out = super().__call__(job)
+            out["metrics"]["lpips"] = None
+            out["metrics"]["lpips_reason"] = "no LPIPS weights offline"
+            return out
+
+    store = ResultStore(tmp_path / "bench")
+    run_suite(select_configs(SUITES["main"], ["edgs", "3dgs"]), _specs()[:1], BUDGETS["tiny"], store, NoLpips(),
+              progress=False)
+    md = tmp_path / "r.md"
+    report_mod.write_report(md, [SUITES["main"]], store, ["alpha"], tmp_path / "fig", "cmd")
+    text = md.read_text()
+    assert "| n/a |" in text and "no LPIPS weights offline" in text
+
+
+def test_cli_plan_and_list(capsys, tmp_path):
+    from edgs.cli import main
+
+    assert main(["bench", "quick", "--scenes", "generated", "--list", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "main/generated/edgs" in out and "motion/generated/3dgs" in out
+    assert "main/generated/random_none" not in out  # quick preset: main configurations only
+    assert main(["bench", "nosuchsuite", "--list"]) == 2
