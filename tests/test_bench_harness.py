@@ -175,7 +175,8 @@ def test_finished_configurations_are_not_recomputed(tmp_path):
     # the 3DGS baseline of another suite has the same recipe: copied, not retrained
     comps = SUITES["components"]
     s3 = run_suite(comps, _specs(), budget, store, runner, progress=False)
-    assert s3.reused == 2 and len(runner.calls) == n_jobs + (len(comps.configs) - 1) * 2
+    # ("full" is main's "edgs": same recipe once the default options are dropped)
+    assert s3.reused == 4 and len(runner.calls) == n_jobs + (len(comps.configs) - 2) * 2
     copied = store.load("components", "alpha", "3dgs")
     original = store.load("main", "alpha", "3dgs")
     assert copied["metrics"] == original["metrics"] and copied["reused_from"] == "main/3dgs"
@@ -317,3 +318,22 @@ def test_cli_plan_and_list(capsys, tmp_path):
     assert "main/generated/edgs" in out and "motion/generated/3dgs" in out
     assert "main/generated/random_none" not in out  # quick preset: main configurations only
     assert main(["bench", "nosuchsuite", "--list"]) == 2
+
+
+def test_equal_recipes_share_one_fingerprint():
+    from pathlib import Path
+
+    from edgs.bench.runner import Job
+
+    spec, budget = _specs()[0], BUDGETS["tiny"]
+
+    def fp(suite, name):
+        config = next(c for c in SUITES[suite].configs if c.name == name)
+        return Job(suite, spec, config, budget, Path("/x")).fingerprint()
+
+    same = {fp("main", "edgs"), fp("components", "full"), fp("noise", "pos_0"), fp("noise", "col_0"),
+            fp("matchers", "default"), fp("sweeps", "refs_x1"), fp("sweeps", "nn_2"), fp("sweeps", "matches_x1")}
+    assert len(same) == 1
+    assert fp("main", "3dgs") == fp("inits", "3dgs") == fp("noise", "3dgs")
+    assert len({fp("main", "edgs"), fp("components", "no_sh"), fp("noise", "pos_0.01"), fp("motion", "edgs"),
+                fp("main", "edgs_adc")}) == 5

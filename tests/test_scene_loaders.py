@@ -74,6 +74,8 @@ def test_data_factor_two_projects_to_half_pixels(generated_scene_dir):
     scene = load_scene(generated_scene_dir.root / "colmap", data_factor=2)
     assert (scene.cameras[0].width, scene.cameras[0].height) == (64, 48)
     _check_projections(scene, generated_scene_dir, scale=0.5)
+    for fmt in ("blender", "transforms"):
+        _check_projections(load_scene(generated_scene_dir.root / fmt, data_factor=2), generated_scene_dir, scale=0.5)
     full = load_scene(generated_scene_dir.root / "colmap")
     i = scene.train_ids[0]
     box_mean = full.image(i).reshape(48, 2, 64, 2, 3).mean(axis=(1, 3))  # area filter, independent of cv2
@@ -173,3 +175,66 @@ def test_undistortion_matches_the_pinhole_rendering(distorted_scene, generated_s
     assert len(cached) == 2
     again = load_scene(distorted_scene / fmt, cache_dir=tmp_path / "cache")
     np.testing.assert_allclose(again.image(5), scene.image(5), atol=1e-4)
+    if fmt == "colmap":  # data factor 2: the lens is rescaled, then undistorted at 64x48
+        half = load_scene(distorted_scene / fmt, cache_dir=tmp_path / "cache", data_factor=2)
+        cam, full = half.cameras[5], scene.cameras[5]
+        np.testing.assert_allclose([cam.fx, cam.fy, cam.cx, cam.cy], np.array([full.fx, full.fy, full.cx, full.cy]) / 2)
+        img, reference = half.image(5), world.render(cam)[0]
+        assert img.shape == (48, 64, 3) and np.abs(img - reference)[3:-3, 3:-3].mean() < 0.04
+        shift, _ = cv2.phaseCorrelate(img.mean(2).astype(np.float64), reference.mean(2).astype(np.float64))
+        assert np.hypot(*shift) < 0.25  # 0.5 px at full resolution
+
+
+def test_fisheye_and_full_opencv_models_are_undistorted(tmp_path):
+    """OPENCV_FISHEYE (rendered through the fisheye model) and FULL_OPENCV (same lens as OPENCV)."""
+    import pycolmap
+
+    from edgs.scene.synthetic import load_true_cameras, load_world
+
+    root = tmp_path / "fisheye"
+    write_scene(root, n_views=3, width=96, height=72, formats=("colmap",), n_points=50,
+                distortion=(0.05, -0.01, 0.002, 0.0), distortion_model="fisheye")
+    world = load_world(root)
+    scene = load_scene(root / "colmap", cache_dir=tmp_path / "cache", test_every=0)
+    cam = scene.cameras[1]
+    np.testing.assert_allclose(cam.world_to_camera, load_true_cameras(root)[1].world_to_camera, atol=1e-9)
+    img, reference = scene.image(1), world.render(cam)[0]
+    assert np.abs(img - reference)[3:-3, 3:-3].mean() < 0.03
+    shift, _ = cv2.phaseCorrelate(img.mean(2).astype(np.float64), reference.mean(2).astype(np.float64))
+    assert np.hypot(*shift) < 0.5
+
+    # FULL_OPENCV with k3..k6 = 0 is the same lens as OPENCV: same undistorted camera
+    opencv_root = tmp_path / "opencv"
+    write_scene(opencv_root, n_views=3, width=96, height=72, formats=("colmap",), n_points=50,
+                distortion=(-0.1, 0.02, 0.001, 0.001))
+    recon = pycolmap.Reconstruction(str(opencv_root / "colmap" / "sparse" / "0"))
+    base = load_scene(opencv_root / "colmap", cache_dir=tmp_path / "cache", test_every=0)
+    cam0 = recon.cameras[1]
+    recon.cameras[1] = pycolmap.Camera(model="FULL_OPENCV", width=cam0.width, height=cam0.height,
+                                       params=list(cam0.params) + [0.0] * 4, camera_id=1)
+    full = tmp_path / "full"
+    (full / "sparse" / "0").mkdir(parents=True)
+    (full / "images").symlink_to(opencv_root / "colmap" / "images")
+    recon.write(str(full / "sparse" / "0"))
+    assert "FULL_OPENCV" in str(pycolmap.Reconstruction(str(full / "sparse" / "0")).cameras[1])
+    other = load_scene(full, cache_dir=tmp_path / "cache", test_every=0)
+    c1, c2 = base.cameras[2], other.cameras[2]
+    np.testing.assert_allclose([c1.fx, c1.fy, c1.cx, c1.cy], [c2.fx, c2.fy, c2.cx, c2.cy], rtol=1e-9)
+    np.testing.assert_allclose(base.image(2), other.image(2), atol=1e-4)
+
+
+def test_transforms_per_frame_intrinsics_and_camera_angle(generated_scene_dir, tmp_path):
+    root = tmp_path / "transforms"
+    shutil.copytree(generated_scene_dir.root / "transforms", root)
+    meta = json.loads((root / "transforms.json").read_text())
+    fx = meta.pop("fl_x")
+    meta.pop("fl_y")
+    meta["camera_angle_x"] = 2 * np.arctan(128 / (2 * fx))  # instant-ngp style
+    meta["frames"][4].update(fl_x=150.0, fl_y=151.0, cx=60.0, cy=50.0)
+    (root / "transforms.json").write_text(json.dumps(meta))
+    scene = load_scene(root)
+    by_name = {c.name: c for c in scene.cameras}
+    c4, c5 = by_name["images/view_004.png"], by_name["images/view_005.png"]
+    assert (c4.fx, c4.fy, c4.cx, c4.cy) == (150.0, 151.0, 60.0, 50.0)
+    np.testing.assert_allclose([c5.fx, c5.fy], fx, rtol=1e-12)
+    assert (c5.cx, c5.cy) == (generated_scene_dir.cameras[5].cx, generated_scene_dir.cameras[5].cy)

@@ -57,14 +57,15 @@ def test_dtu_colmap_reprojection(shared_scenes):
     assert scene.format == "colmap" and len(scene.cameras) == 49 and len(scene.test_ids) == 7
     assert len(scene.points) == 2660
     assert all((c.width, c.height) == (384, 384) for c in scene.cameras)
-    centre = np.median(scene.points, axis=0)
-    np.testing.assert_allclose(centre, [43, -19, 614], atol=60)  # the documented object location (mm)
+    centre = np.array([43.0, -19.0, 614.0])  # the documented object location (mm, SOURCE.txt)
+    for cam in scene.cameras:  # ... projects to about (200, 198) px in every view (SOURCE.txt)
+        uv, z = cam.project(centre[None])
+        assert z[0] > 0 and np.abs(uv[0] - [200, 198]).max() < 8
     by_name = {c.name: c for c in scene.cameras}
     recon = pycolmap.Reconstruction(str(root / "sparse" / "0"))
     errors = []
     for image in recon.images.values():
         cam = by_name[image.name]
-        assert cam.project(centre[None])[1][0] > 0  # the object is in front of every camera
         obs = [(p.xy, recon.points3D[p.point3D_id].xyz) for p in image.points2D if p.has_point3D()]
         xy = np.array([o[0] for o in obs])
         uv, z = cam.project(np.array([o[1] for o in obs]))

@@ -127,3 +127,19 @@ def test_written_scene_metadata(generated_scene_dir):
     assert len(cams) == 24 and cams[5].name == "view_005.png"
     depth = np.load(root / "depth" / "view_005.npy")
     np.testing.assert_array_equal(depth, world.render(cams[5])[1])
+
+
+def test_scene_make_cli(tmp_path, capsys):
+    from edgs.cli import main
+    from edgs.scene import load_scene
+
+    out = tmp_path / "made"
+    assert main(["scene", "make", str(out), "--views", "9", "--width", "40", "--height", "30", "--seed", "3",
+                 "--formats", "colmap,llff", "transforms"]) == 0
+    assert {p.name for p in out.iterdir()} >= {"colmap", "llff", "transforms", "depth", "world.json", "cameras.json"}
+    truth = load_true_cameras(out)
+    scene = load_scene(out / "transforms")
+    assert [c.name for c in scene.cameras] == ["images/" + c.name for c in truth]
+    assert load_world(out).seed == 3 and len(list((out / "depth").glob("*.npy"))) == 9
+    assert main(["scene", "make", str(tmp_path / "bad"), "--formats", "mesh"]) == 2
+    assert "mesh" in capsys.readouterr().err

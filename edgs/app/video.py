@@ -117,5 +117,10 @@ def sfm_from_video(video: str | Path, out_dir: str | Path, config=None, num_fram
 
 
 def _first_line(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return text[0][:200] if text else type(exc).__name__
+    """The informative line of an ffmpeg failure (its last error line), else the first line."""
+    import re
+
+    lines = [line.strip() for line in str(exc).strip().splitlines() if line.strip()]
+    errors = [line for line in lines if "rror" in line or "not found" in line or "nvalid" in line]
+    text = (errors[-1] if errors else lines[0]) if lines else type(exc).__name__
+    return re.sub(r"^\[[^\]]*\]\s*", "", text)[:200]

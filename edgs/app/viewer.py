@@ -268,7 +268,8 @@ def serve(
             means = gaussians.means.detach().cpu().double().numpy()
             centre = np.median(means, axis=0)
             radius = float(np.percentile(np.linalg.norm(means - centre, axis=1), 90)) or 1.0
-            viewer.look_at(centre, centre + np.array([1.5, 1.5, 1.0]) * radius, np.array([0.0, 0.0, 1.0]))
+            direction = np.array([1.0, 1.0, 0.7]) / np.linalg.norm([1.0, 1.0, 0.7])
+            viewer.look_at(centre, centre + 3.0 * radius * direction, np.array([0.0, 0.0, 1.0]))
         print("viewer: press Ctrl-C to stop", flush=True)
         deadline = None if seconds is None else time.monotonic() + seconds
         while deadline is None or time.monotonic() < deadline:

@@ -88,19 +88,34 @@ def run(args) -> int:
     suites, specs, budget, command = plan(args)
     store = ResultStore(args.out)
     if args.list:
+        from edgs.bench.runner import estimate_seconds
+        from edgs.bench.suites import PRESETS
+
+        only = (PRESETS.get(args.suite) or {}).get("suite_scenes", {})
+        jobs = []
         for s in suites:
             for spec in specs:
+                if s.name in only and spec.name not in only[s.name]:
+                    continue
                 for c in s.configs:
                     job = Job(s.name, spec, c, budget, Path(args.out) / "runs" / s.name / spec.name / c.name)
-                    print(f"{s.name}/{spec.name}/{c.name}\t{job.recipe()}")
+                    jobs.append(job)
+                    recipe = {k: v for k, v in job.recipe().items() if v not in (0, 0.0, 1, False) or k == "init"}
+                    print(f"{s.name}/{spec.name}/{c.name}\t{budget.steps} steps\t{recipe}")
+        total, unknown = estimate_seconds(jobs, store)
+        print(f"{len(jobs)} jobs; estimated {total / 60:.0f} min on this machine from earlier runs in {args.out}"
+              + (f" ({unknown} jobs without a measurement of their scene)" if unknown else ""))
         return 0
     if not args.report_only:
+        from edgs.bench.suites import PRESETS
         from edgs.bench.trainer_runner import TrainerRunner
 
         specs = [materialize(s, Path(args.out) / "scenes") for s in specs]
         runner = TrainerRunner(device=args.device, progress=not args.no_progress)
+        only = (PRESETS.get(args.suite) or {}).get("suite_scenes", {})
         for s in suites:
-            summary = run_suite(s, specs, budget, store, runner, command=command,
+            suite_specs = [x for x in specs if x.name in only[s.name]] if s.name in only else specs
+            summary = run_suite(s, suite_specs, budget, store, runner, command=command,
                                 progress=not args.no_progress, force=args.force)
             print(f"edgs bench {s.name}: ran {summary.ran}, kept {summary.kept}, reused {summary.reused}, "
                   f"skipped {summary.skipped}, failed {summary.failed}")

@@ -265,6 +265,8 @@ def suite_section(suite: Suite, store: ResultStore, scenes: list[str], figures_d
     order = [c.name for c in suite.configs]
     records = [r for r in records if r["config"] in order]
     lines = [f"## {suite.title} (`{suite.name}`)", "", f"Paper: {suite.paper_ref}."]
+    if suite.paper_claim:
+        lines += ["", f"What the paper reports (for orientation; other data, GPU, 30k steps): {suite.paper_claim}"]
     if suite.note:
         lines += ["", suite.note]
     facts: list[str] = []
@@ -395,6 +397,11 @@ def write_report(path: str | Path, suites: list[Suite], store: ResultStore, scen
         section, facts = suite_section(s, store, scenes, figures_dir, report_dir)
         body += section
         all_facts += facts
+    lines += ["How to reproduce (results are resumable; a finished configuration is never recomputed):", "",
+              "```", "edgs bench quick   # <= 20 min on 2 CPU cores: main configurations on generated + dtu_scan24",
+              "edgs bench full    # every suite on lego, fern, dtu_scan24 at the full budget",
+              "edgs bench SUITE --scenes lego,fern --budget full --steps N   # one suite, other budget",
+              "edgs bench full --list   # the jobs and a time estimate from earlier runs", "```", ""]
     lines += ["## Automatic comparisons", ""]
     lines += [f"- {f}" for f in all_facts] or ["_None yet._"]
     lines += ["", "## Reading", "", READING_BEGIN, reading, READING_END, "", *body]

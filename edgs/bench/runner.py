@@ -31,6 +31,11 @@ SCHEMA_VERSION = 1
 HARNESS_VERSION = 1
 
 
+# harness-level EDGS init options and their defaults (edgs.init.config.InitConfig's)
+EDGS_OPTION_DEFAULTS = {"confidence_filter": True, "reprojection_filter": True, "sh_init": True,
+                        "sampling": "uniform", "matcher": "default"}
+
+
 @dataclass
 class Job:
     """One (suite, scene, configuration) to run at a budget, in `run_dir`."""
@@ -57,6 +62,8 @@ class Job:
             "track_motion": c.track_motion,
         }
         if init == "edgs":
+            # options equal to the defaults are dropped so that equal recipes share one result
+            opts = {k: v for k, v in opts.items() if k not in EDGS_OPTION_DEFAULTS or EDGS_OPTION_DEFAULTS[k] != v}
             recipe["edgs"] = {
                 "num_refs": int(opts.pop("num_refs", max(1, round(b.num_refs * c.refs_scale)))),
                 "matches_per_ref": int(opts.pop("matches_per_ref", max(1, round(b.matches_per_ref * c.matches_scale)))),
@@ -241,3 +248,34 @@ def _base_record(job: Job, fp: str, command: str) -> dict:
         "command": command,
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
     }
+
+
+def estimate_seconds(jobs: list[Job], store: ResultStore) -> tuple[float, int]:
+    """Predicted wall time of `jobs` from finished results in `store`: 0 for a job already
+    finished; else, per scene, the median of init + (train seconds per step) x steps + the
+    evaluation overhead over earlier runs of that scene. Returns (seconds, jobs without data)."""
+    import statistics
+
+    per_scene: dict[str, list[tuple[float, float, float]]] = {}
+    for path in store.root.glob("*/*/*.json"):
+        r = _read_json(path)
+        if not r or r.get("status") != "ok" or r.get("reused_from") or not r.get("steps"):
+            continue
+        sec = r.get("seconds") or {}
+        overhead = max(0.0, (r.get("elapsed") or 0.0) - sec.get("total", 0.0))
+        per_scene.setdefault(r["scene"], []).append(
+            (sec.get("init", 0.0), sec.get("train", 0.0) / r["steps"], overhead))
+    total, unknown = 0.0, 0
+    for job in jobs:
+        done = store.load(job.suite, job.scene.name, job.config.name)
+        if done and done.get("status") == "ok" and done.get("fingerprint") == job.fingerprint():
+            continue
+        samples = per_scene.get(job.scene.name)
+        if not samples:
+            unknown += 1
+            continue
+        init = statistics.median(s[0] for s in samples)
+        step = statistics.median(s[1] for s in samples)
+        overhead = statistics.median(s[2] for s in samples)
+        total += init + step * job.budget.steps + overhead
+    return total, unknown

@@ -42,7 +42,9 @@ class SceneSpec:
 
 # Per-dataset protocol (docs: ../shared/scenes/README.md).
 KNOWN_SCENES = {
-    "lego": dict(data_factor=4, baseline_init="random",
+    # the paper's 3DGS baseline on NeRF-synthetic starts from 100k random points: 5 x the full
+    # budget's random_points (20k, what the other scenes' random-init configurations get)
+    "lego": dict(data_factor=4, baseline_init="random", random_points_scale=5.0,
                  note="NeRF-synthetic, 800x800 / 4 = 200x200, white background, 3DGS from random init"),
     "fern": dict(data_factor=8, baseline_init="sfm", note="LLFF images_8 (504x378), every 8th view held out"),
     "dtu_scan24": dict(data_factor=1, baseline_init="sfm", note="DTU scan24, COLMAP, 384x384, every 8th view held out"),

@@ -111,12 +111,12 @@ class Budget:
 
 BUDGETS: dict[str, Budget] = {
     # <= 20 minutes on 2 slow CPU cores: small scenes, few hundred steps.
-    "quick": Budget(name="quick", steps=300, num_refs=12, matches_per_ref=1500, neighbours=2,
-                    random_points=10_000, eval_every=30, convergence_views=3, motion_subset=1000,
-                    motion_every=3),
+    "quick": Budget(name="quick", steps=250, num_refs=8, matches_per_ref=2000, neighbours=2,
+                    random_points=10_000, eval_every=25, convergence_views=3, motion_subset=1000,
+                    motion_every=1),
     # <= 3 hours: every suite on lego, fern and dtu_scan24 at a few thousand steps.
     "full": Budget(name="full", steps=2000, num_refs=24, matches_per_ref=3000, neighbours=2,
-                   random_points=20_000, eval_every=100, convergence_views=4, motion_subset=2000,
+                   random_points=PAPER_RANDOM_POINTS // 5, eval_every=100, convergence_views=4, motion_subset=2000,
                    motion_every=10),
     # the tests: a tiny generated scene, tens of steps.
     "tiny": Budget(name="tiny", steps=40, num_refs=4, matches_per_ref=300, neighbours=2,
@@ -142,6 +142,7 @@ class Suite:
     kind: str = "table"
     baseline: str = "3dgs"
     note: str = ""
+    paper_claim: str = ""
 
 
 # -- the suites -------------------------------------------------------------------
@@ -249,29 +250,48 @@ SUITES: dict[str, Suite] = {
     s.name: s
     for s in (
         Suite("main", "Main comparison", "Table merged_comparison, Table ours_plus_adc, Fig. teaser",
-              _main_configs()),
-        Suite("components", "Init components", "Table hyperparam_abl", _components_configs()),
+              _main_configs(),
+              paper_claim="Mip-NeRF360, A100, 30k steps: EDGS 28.02 PSNR / 0.839 SSIM / 0.141 LPIPS with 1.9M "
+                          "Gaussians vs 3DGS* 27.49 / 0.816 / 0.215 with 2.8M; EDGS reaches 3DGS quality in ~15% "
+                          "of its training time (init included); EDGS init + MCMC 28.29 / 0.847 / 0.159 vs MCMC "
+                          "28.15 / 0.842 / 0.176."),
+        Suite("components", "Init components", "Table hyperparam_abl", _components_configs(),
+              paper_claim="full 28.02 / 0.839 / 0.141; w/o SH init 27.80 / 0.840 / 0.175; w/o p_proj 27.72 / "
+                          "0.830 / 0.179; w/o p_corr 27.55 / 0.829 / 0.197; baseline 27.43 / 0.822 / 0.202 "
+                          "(PSNR / SSIM / LPIPS, Mip-NeRF360)."),
         Suite("sweeps", "Reference views, neighbours, samples per reference",
-              "Fig. ablation_num_reference_num_matches", _sweep_configs(), kind="sweep"),
+              "Fig. ablation_num_reference_num_matches", _sweep_configs(), kind="sweep",
+              paper_claim="quality improves with each of the three and saturates; defaults 180 references, "
+                          "2 neighbours, 20k samples per reference."),
         Suite("noise", "Robustness to init noise", "Fig. ablation_noise", _noise_configs(), kind="sweep",
               note="Noise is added by the harness to the EDGS init (positions in normalised scene units, "
-                   "colours as RGB) before training."),
-        Suite("matchers", "Dense matchers", "Table matching_algorithms", _matcher_configs()),
-        Suite("inits", "Initialisations", "Table init, Table densification, Table rebuttal", _init_configs()),
+                   "colours as RGB) before training.",
+              paper_claim="gradual degradation; colour noise hurts less than position noise; only sigma > 0.15 "
+                          "degrades significantly (Mip-NeRF360 units)."),
+        Suite("matchers", "Dense matchers", "Table matching_algorithms", _matcher_configs(),
+              paper_claim="RoMa 28.02 / 0.839 / 0.141, DKM 27.81, LoFTR 27.79, RAFT 26.90 PSNR; 3DGS 27.49."),
+        Suite("inits", "Initialisations", "Table init, Table densification, Table rebuttal", _init_configs(),
+              paper_claim="3DGS random 22.19 PSNR, SfM 27.49, SfM without densification 25.60, SfM x10 27.22-27.25 "
+                          "(more Gaussians alone do not help), EDGS 28.02, EDGS + densification 28.08."),
         Suite("sparse", "Sparse views", "Table few_view (supplement B)", _sparse_configs(), kind="sweep",
               baseline="", note="Training views are uniformly spaced among the training split; "
-                                "the test split is unchanged. Same step budget for 12 and 24 views."),
+                                "the test split is unchanged. Same step budget for 12 and 24 views.",
+              paper_claim="Mip-NeRF360 12 views: EDGS 0.594 / 18.96 / 0.388 vs 3DGS 0.499 / 17.49 / 0.431; "
+                          "24 views: 0.699 / 22.25 / 0.289 vs 0.588 / 19.93 / 0.401 (SSIM / PSNR / LPIPS)."),
         Suite("motion", "Gaussian motion", "Sec. 4.5, Fig. colorcoor_adjustment", _motion_configs(),
-              kind="motion", baseline=""),
+              kind="motion", baseline="",
+              paper_claim="EDGS reduces coordinate displacement ~50x and coordinate trajectory length ~30x "
+                          "relative to 3DGS; colour trajectory length ~2x."),
     )
 }
 
 # Meta-suites: which suites, on which scenes, at which budget.
 PRESETS: dict[str, dict] = {
     "quick": {"suites": ("main", "motion"), "scenes": ("generated", "dtu_scan24"), "budget": "quick",
-              "configs": {"main": ("edgs", "3dgs", "mcmc", "edgs_adc")}},
+              "configs": {"main": ("edgs", "3dgs", "mcmc", "edgs_adc")},
+              "suite_scenes": {"motion": ("generated",)}},
     "full": {"suites": tuple(SUITES), "scenes": ("lego", "fern", "dtu_scan24"), "budget": "full",
-             "configs": {}},
+             "configs": {}, "suite_scenes": {}},
 }
 
 

@@ -117,7 +117,6 @@ class TrainerRunner:
                 return {"skipped": f"{job.scene.name} has {len(scene.train_ids)} training views, fewer than "
                                    f"{recipe['train_views']}"}
             scene = dataclasses.replace(scene, train_ids=uniform_subset(scene.train_ids, recipe["train_views"]))
-            scene._cache = {}
         harness_init = 0.0
         if job.config.needs_init_postprocess:
             t0 = time.perf_counter()
@@ -147,7 +146,9 @@ class TrainerRunner:
             trainer.callbacks.append(
                 lambda step, params: tracker.update_gaussians(step, _ParamsView(params), force=step == last))
         metrics = trainer.train()
-        return self.collect(job, Path(cfg.out), metrics, harness_init, tracker, notes)
+        result = self.collect(job, Path(cfg.out), metrics, harness_init, tracker, notes)
+        result["train_view_names"] = [scene.cameras[i].name for i in scene.train_ids]
+        return result
 
     def collect(self, job: Job, out: Path, metrics: dict, harness_init: float,
                 tracker: MotionTracker | None, notes: list[str]) -> dict:

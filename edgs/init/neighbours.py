@@ -79,7 +79,7 @@ def select_reference_views(
     n = len(cameras)
     if n <= budget:
         return list(range(n))
-    x = camera_descriptors(cameras, distance)
+    x = np.round(camera_descriptors(cameras, distance), 9)  # ties robust to float noise
     centroids = _kmeans(x, budget, np.random.default_rng(seed))
     chosen: list[int] = []
     used = np.zeros(n, bool)

@@ -16,6 +16,7 @@ def add_parser(subparsers) -> None:
     info.add_argument("--format", default=None, choices=["colmap", "blender", "transforms", "llff"], help="force a format")
     info.add_argument("--data-factor", type=int, default=1, help="image downscale factor (uses images_N if present)")
     info.add_argument("--test-every", type=int, default=8, help="hold out every N-th view when the dataset has no split")
+    info.add_argument("--check", action="store_true", help="also decode every image (finds corrupt files)")
     info.add_argument("--json", action="store_true", help="print one JSON object")
     info.set_defaults(func=run_info)
 
@@ -37,6 +38,12 @@ def run_info(args: argparse.Namespace) -> int:
     from edgs.scene.loaders import load_scene, scene_summary
 
     scene = load_scene(args.path, format=args.format, data_factor=args.data_factor, test_every=args.test_every)
+    if args.check:
+        from tqdm import tqdm
+
+        for i in tqdm(range(len(scene.cameras)), desc="decoding images", disable=args.json or None):
+            scene.image(i)
+            scene._cache.pop(i, None)  # checking only: do not keep every image in memory
     summary = scene_summary(scene)
     if args.json:
         print(json.dumps(summary))

@@ -107,6 +107,7 @@ def load_scene_config(config: SceneConfig) -> Scene:
         raise SceneError(f"{root}: not a folder")
     if int(config.data_factor) != config.data_factor or config.data_factor < 1:
         raise SceneError(f"{root}: data factor must be a positive integer, got {config.data_factor}")
+    config = dataclasses.replace(config, data_factor=int(config.data_factor), test_every=int(config.test_every))
     fmt = config.format or detect_format(root)
     if fmt not in FORMATS:
         raise SceneError(f"{root}: unknown scene format '{fmt}'; choose from {', '.join(FORMATS)}")
@@ -444,6 +445,7 @@ def _read_colmap(root: Path, config: SceneConfig):
         partial = _colmap_model_dir(root)
         where = partial if partial is not None else root / "sparse" / "0"
         raise SceneError(f"{where}: no complete COLMAP model (needs cameras and images .bin or .txt)")
+    _check_colmap_camera_models(model_dir)
     try:
         recon = pycolmap.Reconstruction(str(model_dir))
     except Exception as exc:  # pycolmap raises ValueError/RuntimeError for corrupt models
@@ -476,6 +478,36 @@ def _read_colmap(root: Path, config: SceneConfig):
         points = np.array([p.xyz for p in pts], dtype=np.float64)
         colors = np.array([p.color for p in pts], dtype=np.uint8)
     return views, points, colors
+
+
+def _check_colmap_camera_models(model_dir: Path) -> None:
+    """SceneError naming cameras.bin / cameras.txt when a camera model is unknown or truncated."""
+    import pycolmap
+
+    known = {m.value: m.name for m in pycolmap.CameraModelId.__members__.values() if m.name != "INVALID"}
+    text = model_dir / "cameras.txt"
+    if text.is_file() and not (model_dir / "cameras.bin").is_file():
+        for line in text.read_text(errors="replace").splitlines():
+            fields = line.split()
+            if fields and not line.startswith("#"):
+                if len(fields) < 4 or fields[1] not in known.values():
+                    raise SceneError(f"{text}: camera {fields[0]} has unknown camera model '{' '.join(fields[1:2])}'")
+        return
+    path = model_dir / "cameras.bin"
+    data = path.read_bytes()
+    try:
+        (n,) = struct.unpack_from("<Q", data, 0)
+        offset = 8
+        for _ in range(n):
+            cid, model_id, width, height = struct.unpack_from("<iiQQ", data, offset)
+            if model_id not in known:
+                raise SceneError(f"{path}: camera {cid} has unknown camera model id {model_id}")
+            n_params = len(pycolmap.Camera.create_from_model_id(cid, known[model_id], 1.0, 1, 1).params)
+            offset += 24 + 8 * n_params
+        if offset > len(data):
+            raise struct.error
+    except struct.error as exc:
+        raise SceneError(f"{path}: truncated or corrupt cameras file") from exc
 
 
 def read_colmap_points(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -564,7 +596,7 @@ def _frame_intrinsics(meta: dict, frame: dict, width: int, height: int, source: 
     raise SceneError(f"{source}: unsupported camera_model '{model}' (OPENCV or OPENCV_FISHEYE)")
 
 
-def _transforms_views(root: Path, json_path: Path, meta: dict, split: str | None, config: SceneConfig, name_prefix=""):
+def _transforms_views(root: Path, json_path: Path, meta: dict, split: str | None, config: SceneConfig):
     views = []
     for i, frame in enumerate(meta["frames"]):
         if not isinstance(frame, dict) or "file_path" not in frame or "transform_matrix" not in frame:
@@ -605,20 +637,17 @@ def _transforms_at_factor(root: Path, rel: Path, path: Path, width: int, height:
 
 
 def _read_blender(root: Path, config: SceneConfig):
-    views = []
-    test_file = root / "transforms_test.json"
-    splits = [("train", root / "transforms_train.json"), ("test", test_file)]
-    if not test_file.is_file() and (root / "transforms_val.json").is_file():
-        splits[1] = ("test", root / "transforms_val.json")
-    for split, path in splits:
-        if split == "test" and not path.is_file():
-            continue  # no test file: fall back to every N-th
-        meta = _read_json(path)
-        views += _transforms_views(root, path, meta, split if test_file.is_file() or split == "test" else None, config)
-    if not any(v.split == "test" for v in views):
-        for v in views:
+    """transforms_train.json (+ transforms_test.json, or transforms_val.json when there is no test file)."""
+    views = _transforms_views(root, root / "transforms_train.json", _read_json(root / "transforms_train.json"), "train", config)
+    test_file = next((p for p in (root / "transforms_test.json", root / "transforms_val.json") if p.is_file()), None)
+    if test_file is None:
+        for v in views:  # no split of its own: every N-th camera
             v.split = None
-    return views, None, None
+        return views, None, None
+    meta = _read_json(test_file)
+    if not meta["frames"] and config.use_dataset_split:
+        raise SceneError(f"{test_file}: the dataset's test split is empty (no frames)")
+    return views + _transforms_views(root, test_file, meta, "test", config), None, None
 
 
 def _read_transforms(root: Path, config: SceneConfig):

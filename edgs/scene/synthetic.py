@@ -229,7 +229,6 @@ class SyntheticWorld:
     ambient: float = 0.45
     seed: int = 0
     params: dict = field(default_factory=dict)
-    _packed_cache: tuple | None = field(default=None, repr=False, compare=False)
 
     @property
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -272,17 +271,15 @@ class SyntheticWorld:
 
     def _packed(self):
         """Objects as (kinds (O,) int64, params (O, 16) float64) for the numba kernel."""
-        if getattr(self, "_packed_cache", None) is None:
-            kinds = np.zeros(len(self.objects), dtype=np.int64)
-            params = np.zeros((len(self.objects), 16))
-            for k, o in enumerate(self.objects):
-                if isinstance(o, Sphere):
-                    params[k, :3], params[k, 3] = o.center, o.radius
-                else:
-                    kinds[k] = 2 if o.inside else 1
-                    params[k, :3], params[k, 3:6], params[k, 6:15] = o.center, o.half_size, o.rotation.ravel()
-            self._packed_cache = (kinds, params)
-        return self._packed_cache
+        kinds = np.zeros(len(self.objects), dtype=np.int64)
+        params = np.zeros((len(self.objects), 16))
+        for k, o in enumerate(self.objects):
+            if isinstance(o, Sphere):
+                params[k, :3], params[k, 3] = o.center, o.radius
+            else:
+                kinds[k] = 2 if o.inside else 1
+                params[k, :3], params[k, 3:6], params[k, 6:15] = o.center, o.half_size, o.rotation.ravel()
+        return kinds, params
 
     def _first_hit_numpy(self, origins, directions):
         """Slow reference of _first_hit (numpy, per-object), used by the tests."""
@@ -606,6 +603,7 @@ def write_scene(
     n_points: int = 4000,
     distortion: tuple | None = None,
     supersample: int = 2,
+    distortion_model: str = "opencv",
 ) -> Path:
     """Render the generated scene and write it to disk in the given layouts.
 
@@ -617,7 +615,8 @@ def write_scene(
     pinhole views), cameras.json (the true cameras) and world.json (load_world).
 
     distortion=(k1, k2, p1, p2) renders the COLMAP and transforms images through an
-    OPENCV-distorted camera with those coefficients (depth stays pinhole).
+    OPENCV-distorted camera with those coefficients (depth stays pinhole);
+    distortion_model="fisheye" reads them as OPENCV_FISHEYE (k1, k2, k3, k4).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -636,7 +635,7 @@ def write_scene(
     distorted_cams, distorted_images = cameras, images
     if distortion is not None:
         distorted_cams = [
-            dataclasses.replace(c, distortion_model="opencv", distortion=np.asarray(distortion, float)) for c in cameras
+            dataclasses.replace(c, distortion_model=distortion_model, distortion=np.asarray(distortion, float)) for c in cameras
         ]
         distorted_images = [world.render(c, supersample=supersample)[0] for c in distorted_cams]
     points, colors, vis = sparse_points(world, cameras, n_points, seed)
@@ -661,6 +660,7 @@ def write_scene(
         "n_points": int(len(points)),
         "formats": list(formats),
         "distortion": None if distortion is None else [float(x) for x in distortion],
+        "distortion_model": None if distortion is None else distortion_model,
         "supersample": supersample,
         "bounds": [world.bounds[0].tolist(), world.bounds[1].tolist()],
         "object_bounds": [world.object_bounds[0].tolist(), world.object_bounds[1].tolist()],

@@ -166,7 +166,9 @@ def initial_gaussians(config: TrainConfig, scene, world_scene, progress: bool = 
         init_config = InitConfig(**spec.edgs) if spec.edgs else None
         result = initialize(scene, init_config, progress=progress)
         info = dict(result.info) if isinstance(getattr(result, "info", None), dict) else {}
-        info["init_seconds_reported"] = float(getattr(result, "seconds", 0.0))
+        seconds = getattr(result, "seconds", None)
+        if isinstance(seconds, dict):
+            info["stage_seconds"] = {k: float(v) for k, v in seconds.items()}
         return result.gaussians, info
     raise EdgsError(f"unknown init '{method}' (choose edgs, sfm, random or ply:PATH)")
 

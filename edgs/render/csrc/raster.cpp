@@ -21,8 +21,10 @@ constexpr int TILE_PIX = TILE * TILE;
 constexpr int MAX_CHANNELS = 64;
 
 // exp for x <= ~88, vectorisable (Cephes-style range reduction + degree-6 polynomial, ~1 ulp).
+// Clamped at -80 so that results (and their products with opacities >= 1/255) stay normal
+// numbers: denormals would cost ~100 cycles per operation.
 inline float exp_vec(float x) {
-    x = std::max(x, -87.0f);
+    x = std::max(x, -80.0f);
     float n = std::floor(x * 1.44269504088896341f + 0.5f);
     float r = x - n * 0.693359375f;
     r = r + n * 2.12194440e-4f;
@@ -336,6 +338,33 @@ inline bool pixel_box(const RasterArgs<T>& a, int32_t e, int tx0, int tx1, int t
     return bx1 > bx0 && by1 > by0;
 }
 
+// Level of sigma below which alpha = o exp(-sigma) >= 1/255, with a safety margin.
+template <typename T> inline double sigma_limit(T op) {
+    double t = std::log(255.0 * (double)op);
+    return t + 0.01 + 1e-3 * std::fabs(t);
+}
+
+// Pixels [x0, x1) of row dy (= mean_y - pixel centre y) where sigma <= limit, clipped to [bx0, bx1):
+// the exact ellipse span of the quadratic plus one pixel each side (a superset, so per-pixel tests decide).
+template <typename T>
+inline bool row_span(T mx, T ca, T cb, T cc, double limit, T dy, int bx0, int bx1, int& x0, int& x1) {
+    const double a = ca, b = cb, c = cc, y = dy;
+    // 0.5 a dx^2 + b y dx + 0.5 c y^2 - limit <= 0
+    const double disc = b * b * y * y - a * (c * y * y - 2 * limit);
+    if (!(disc >= 0) || !(a > 0)) {
+        if (a > 0) return false;
+        x0 = bx0, x1 = bx1;  // degenerate conic: fall back to the box
+        return x1 > x0;
+    }
+    const double s = std::sqrt(disc);
+    const double lo = (-b * y - s) / a, hi = (-b * y + s) / a;  // dx range
+    // dx = mx - (px + 0.5)  ->  px in [mx - 0.5 - hi, mx - 0.5 - lo]
+    const double pmin = (double)mx - 0.5 - hi, pmax = (double)mx - 0.5 - lo;
+    x0 = (int)std::max((double)bx0, std::floor(pmin) - 1);
+    x1 = (int)std::min((double)bx1, std::floor(pmax) + 2);
+    return x1 > x0;
+}
+
 template <typename T, int DT>
 void raster_fwd_tile(const RasterArgs<T>& a, int64_t tile, T* out_colors, T* out_alphas, T* out_trans,
                      int32_t* out_last) {
@@ -370,12 +399,15 @@ void raster_fwd_tile(const RasterArgs<T>& a, int64_t tile, T* out_colors, T* out
         T col[DT > 0 ? DT : MAX_CHANNELS];
         for (int d = 0; d < D; ++d) col[d] = a.colors[(int64_t)e * D + d];
         const int32_t k1 = (int32_t)(i - start + 1);
+        const double limit = sigma_limit(op);
         int newly_done = 0;
         for (int py = by0; py < by1; ++py) {
             const T dy = my - ((T)py + (T)0.5);
             const int row = (py - ty0) * TILE - tx0;
+            int xa, xb;
+            if (!row_span(mx, ca, cb, cc, limit, dy, bx0, bx1, xa, xb)) continue;
 #pragma omp simd reduction(+ : newly_done)
-            for (int px = bx0; px < bx1; ++px) {
+            for (int px = xa; px < xb; ++px) {
                 const int p = row + px;
                 const T dx = mx - ((T)px + (T)0.5);
                 const T sigma = (T)0.5 * (ca * dx * dx + cc * dy * dy) + cb * dx * dy;
@@ -460,13 +492,72 @@ void raster_bwd_tile(const RasterArgs<T>& a, int64_t tile, const T* v_colors, co
         T col[DT > 0 ? DT : MAX_CHANNELS];
         for (int d = 0; d < D; ++d) col[d] = a.colors[(int64_t)e * D + d];
         const int32_t k = (int32_t)(i - start);
+        const double limit = sigma_limit(op);
         T g_mx = 0, g_my = 0, g_a = 0, g_b = 0, g_c = 0, g_o = 0, g_ax = 0, g_ay = 0;
         T g_col[DT > 0 ? DT : MAX_CHANNELS];
         for (int d = 0; d < D; ++d) g_col[d] = 0;
+        T gc0 = 0, gc1 = 0, gc2 = 0, gc3 = 0;
+        const T c0 = col[0], c1 = D > 1 ? col[1] : (T)0, c2 = D > 2 ? col[2] : (T)0, c3 = D > 3 ? col[3] : (T)0;
         for (int py = by0; py < by1; ++py) {
             const T dy = my - ((T)py + (T)0.5);
             const int row = (py - ty0) * TILE - tx0;
-            for (int px = bx0; px < bx1; ++px) {
+            int xa, xb;
+            if (!row_span(mx, ca, cb, cc, limit, dy, bx0, bx1, xa, xb)) continue;
+            if (DT >= 1 && DT <= 4) {
+                // branch-free, vectorised over the pixels of the row
+#pragma omp simd reduction(+ : g_mx, g_my, g_a, g_b, g_c, g_o, g_ax, g_ay, gc0, gc1, gc2, gc3)
+                for (int px = xa; px < xb; ++px) {
+                    const int p = row + px;
+                    const T dx = mx - ((T)px + (T)0.5);
+                    const T sigma = (T)0.5 * (ca * dx * dx + cc * dy * dy) + cb * dx * dy;
+                    const T ex = exp_vec(-sigma);
+                    const T vis = op * ex;
+                    const T alpha = std::min(alpha_max, vis);
+                    const bool ok = (k < last[p]) & (sigma >= 0) & (alpha >= alpha_min);
+                    const T ra = 1 / (1 - alpha);
+                    const T t_front = trans[p] * ra;
+                    const T w = ok ? alpha * t_front : (T)0;
+                    T v_alpha = tail[p] * ra;
+                    {
+                        const T dc = dC[p];
+                        gc0 += w * dc;
+                        v_alpha += (c0 * t_front - behind[p] * ra) * dc;
+                        behind[p] += c0 * w;
+                    }
+                    if (DT > 1) {
+                        const T dc = dC[TILE_PIX + p];
+                        gc1 += w * dc;
+                        v_alpha += (c1 * t_front - behind[TILE_PIX + p] * ra) * dc;
+                        behind[TILE_PIX + p] += c1 * w;
+                    }
+                    if (DT > 2) {
+                        const T dc = dC[2 * TILE_PIX + p];
+                        gc2 += w * dc;
+                        v_alpha += (c2 * t_front - behind[2 * TILE_PIX + p] * ra) * dc;
+                        behind[2 * TILE_PIX + p] += c2 * w;
+                    }
+                    if (DT > 3) {
+                        const T dc = dC[3 * TILE_PIX + p];
+                        gc3 += w * dc;
+                        v_alpha += (c3 * t_front - behind[3 * TILE_PIX + p] * ra) * dc;
+                        behind[3 * TILE_PIX + p] += c3 * w;
+                    }
+                    trans[p] = ok ? t_front : trans[p];
+                    const bool grad_ok = ok & (vis <= alpha_max);
+                    const T v_sigma = grad_ok ? -vis * v_alpha : (T)0;
+                    g_o += grad_ok ? ex * v_alpha : (T)0;
+                    g_a += (T)0.5 * v_sigma * dx * dx;
+                    g_b += v_sigma * dx * dy;
+                    g_c += (T)0.5 * v_sigma * dy * dy;
+                    const T gx = v_sigma * (ca * dx + cb * dy), gy = v_sigma * (cb * dx + cc * dy);
+                    g_mx += gx;
+                    g_my += gy;
+                    g_ax += std::abs(gx);
+                    g_ay += std::abs(gy);
+                }
+                continue;
+            }
+            for (int px = xa; px < xb; ++px) {
                 const int p = row + px;
                 if (k >= last[p]) continue;
                 const T dx = mx - ((T)px + (T)0.5);
@@ -499,6 +590,12 @@ void raster_bwd_tile(const RasterArgs<T>& a, int64_t tile, const T* v_colors, co
                     g_ay += std::abs(gy);
                 }
             }
+        }
+        if (DT >= 1 && DT <= 4) {
+            g_col[0] = gc0;
+            if (DT > 1) g_col[1] = gc1;
+            if (DT > 2) g_col[2] = gc2;
+            if (DT > 3) g_col[3] = gc3;
         }
         out[0] = g_mx;
         out[1] = g_my;

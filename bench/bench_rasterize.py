@@ -1,0 +1,160 @@
+"""Benchmark of edgs.render.rasterize (CPU backend) and the fused D-SSIM.
+
+Random scenes (SH degree 3) at (20k, 256x256), (100k, 512x384), (500k, 1024x768):
+forward and forward+backward medians, the pure-torch reference at the smallest size in
+the same run, D-SSIM forward+backward at 512x384, and a full training step
+(render + 0.8 L1 + 0.2 D-SSIM + backward + Adam). Peak RSS is reported at the end.
+
+    OMP_WAIT_POLICY=PASSIVE .venv/bin/python bench/bench_rasterize.py [--repeats 7] [--quick]
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import resource
+import statistics
+import sys
+import time
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import torch  # noqa: E402
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from edgs.render import rasterize  # noqa: E402
+from edgs.render.ssim import fused_ssim  # noqa: E402
+
+
+def random_scene(n: int, width: int, height: int, seed: int = 0):
+    """n Gaussians in the view frustum at depth 2..6, anisotropic scales ~0.3..3 % of the depth, SH3.
+
+    Returns (params dict with leaf tensors, viewmats [1,4,4], Ks [1,3,3])."""
+    g = torch.Generator().manual_seed(seed)
+    focal = 0.9 * width
+    depth = 2.0 + 4.0 * torch.rand(n, generator=g)
+    u = (torch.rand(n, generator=g) - 0.5) * width / focal * 1.1
+    v = (torch.rand(n, generator=g) - 0.5) * height / focal * 1.1
+    means = torch.stack([u * depth, v * depth, depth], dim=1)
+    log_scales = torch.log(depth[:, None] * 0.004) + 0.6 * torch.randn(n, 3, generator=g)
+    quats = torch.randn(n, 4, generator=g)
+    opacity_logits = torch.randn(n, generator=g)
+    sh = torch.randn(n, 16, 3, generator=g) * 0.2
+    sh[:, 0] = torch.randn(n, 3, generator=g) * 0.8
+    params = {"means": means, "quats": quats, "log_scales": log_scales, "opacity_logits": opacity_logits, "sh": sh}
+    params = {k: v.requires_grad_(True) for k, v in params.items()}
+    viewmats = torch.eye(4)[None]
+    Ks = torch.tensor([[focal, 0.0, width / 2], [0.0, focal, height / 2], [0.0, 0.0, 1.0]])[None]
+    return params, viewmats, Ks
+
+
+def render(params, viewmats, Ks, width, height, backend="cpu"):
+    return rasterize(
+        params["means"], params["quats"], torch.exp(params["log_scales"]), torch.sigmoid(params["opacity_logits"]),
+        params["sh"], viewmats, Ks, width, height, sh_degree=3, backend=backend,
+    )
+
+
+def median_ms(fn, repeats: int) -> float:
+    fn()  # warm-up (kernel build / load, allocator)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return 1e3 * statistics.median(times)
+
+
+def bench_size(n, width, height, repeats, backend="cpu"):
+    params, viewmats, Ks = random_scene(n, width, height)
+
+    def fwd():
+        with torch.no_grad():
+            render(params, viewmats, Ks, width, height, backend)
+
+    def fwd_bwd():
+        colors, alphas, info = render(params, viewmats, Ks, width, height, backend)
+        info["means2d"].retain_grad()
+        (colors.sum() + alphas.sum()).backward()
+
+    f = median_ms(fwd, repeats)
+    fb = median_ms(fwd_bwd, repeats)
+    return f, fb
+
+
+def intersections(n, width, height):
+    params, viewmats, Ks = random_scene(n, width, height)
+    with torch.no_grad():
+        _, _, info = render(params, viewmats, Ks, width, height)
+    radii = info["radii"][0]
+    vis = (radii > 0).all(-1)
+    m = info["means2d"][0][vis]
+    r = radii[vis].float()
+    tx = (torch.ceil((m[:, 0] + r[:, 0]) / 16).clamp(0, math.ceil(width / 16))
+          - torch.floor((m[:, 0] - r[:, 0]) / 16).clamp(0, math.ceil(width / 16)))
+    ty = (torch.ceil((m[:, 1] + r[:, 1]) / 16).clamp(0, math.ceil(height / 16))
+          - torch.floor((m[:, 1] - r[:, 1]) / 16).clamp(0, math.ceil(height / 16)))
+    return int(vis.sum()), int((tx * ty).sum())
+
+
+def bench_ssim(repeats):
+    g = torch.Generator().manual_seed(1)
+    target = torch.rand(1, 3, 384, 512, generator=g)
+    img = torch.rand(1, 3, 384, 512, generator=g).requires_grad_(True)
+
+    def step():
+        img.grad = None
+        (1.0 - fused_ssim(img, target)).backward()
+
+    return median_ms(step, repeats)
+
+
+def bench_train_step(n, width, height, repeats):
+    params, viewmats, Ks = random_scene(n, width, height)
+    target = torch.rand(height, width, 3, generator=torch.Generator().manual_seed(2))
+    opt = torch.optim.Adam(list(params.values()), lr=1e-3)
+
+    def step():
+        opt.zero_grad(set_to_none=True)
+        colors, _, info = render(params, viewmats, Ks, width, height)
+        info["means2d"].retain_grad()
+        image = colors[0]
+        l1 = (image - target).abs().mean()
+        d = 1.0 - fused_ssim(image.permute(2, 0, 1)[None], target.permute(2, 0, 1)[None])
+        (0.8 * l1 + 0.2 * d).backward()
+        opt.step()
+
+    return median_ms(step, repeats)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--quick", action="store_true", help="skip the 500k size and the reference")
+    ap.add_argument("--threads", type=int, default=0, help="torch/kernel threads (0 = torch default)")
+    args = ap.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, "
+          f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY')}, load avg {os.getloadavg()}")
+    sizes = [(20_000, 256, 256), (100_000, 512, 384)] + ([] if args.quick else [(500_000, 1024, 768)])
+    print("| Gaussians | image | visible | tile intersections | forward ms | forward+backward ms |")
+    print("|---|---|---|---|---|---|")
+    for n, w, h in sizes:
+        vis, isect = intersections(n, w, h)
+        reps = args.repeats if n < 500_000 else max(3, args.repeats // 2)
+        f, fb = bench_size(n, w, h, reps)
+        print(f"| {n} | {w}x{h} | {vis} | {isect} | {f:.1f} | {fb:.1f} |", flush=True)
+    if not args.quick:
+        f, fb = bench_size(20_000, 256, 256, 3, backend="reference")
+        fc, fbc = bench_size(20_000, 256, 256, args.repeats)
+        print(f"| 20000 (reference) | 256x256 | | | {f:.1f} | {fb:.1f} |")
+        print(f"reference / cpu at 20k 256x256 (same run): forward {f / fc:.1f}x, forward+backward {fb / fbc:.1f}x")
+    print(f"D-SSIM forward+backward 512x384x3: {bench_ssim(args.repeats * 2):.1f} ms")
+    print(f"training step (render + 0.8 L1 + 0.2 D-SSIM + backward + Adam), 100k at 512x384: "
+          f"{bench_train_step(100_000, 512, 384, args.repeats):.1f} ms")
+    print(f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
+
+
+if __name__ == "__main__":
+    main()

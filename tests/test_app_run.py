@@ -1,0 +1,45 @@
+"""`edgs run` on a posed scene: every stage runs and leaves its outputs; the video path
+renders the run's own cameras."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+
+def test_run_on_a_posed_scene_trains_and_renders(tmp_path, capsys):
+    import imageio.v2 as imageio
+
+    from edgs.cli import main
+    from edgs.scene.synthetic import write_scene
+
+    pytest.importorskip("edgs.train.trainer")
+    write_scene(tmp_path / "gen", n_views=10, width=64, height=48, seed=0, formats=("colmap",))
+    run = tmp_path / "run"
+    code = main(["run", str(tmp_path / "gen" / "colmap"), "--out", str(run), "--init", "sfm", "--steps", "15",
+                 "--eval-steps", "15", "--video-frames", "5", "--fps", "5", "--quiet", "--device", "cpu"])
+    out = capsys.readouterr().out
+    assert code == 0
+    assert "no SfM needed" in out and "summary" in out and "PSNR" in out
+    assert not (run / "scene").exists()  # posed input: no SfM
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert metrics["steps"] == 15 and metrics["init"] == "sfm"
+    from edgs.io.ply import read_ply
+
+    assert len(read_ply(run / "point_cloud.ply")) == metrics["num_gaussians"]
+    reader = imageio.get_reader(str(run / "video.mp4"), format="FFMPEG")
+    frames = [np.asarray(f) for f in reader]
+    reader.close()
+    assert len(frames) == 5 and frames[0].shape == (48, 64, 3)
+    assert frames[0].std() > 1  # something was rendered (not a blank frame)
+
+
+def test_has_poses_tells_scenes_from_photo_folders(tmp_path):
+    from edgs.app.run import has_poses
+    from edgs.scene.synthetic import write_scene
+
+    write_scene(tmp_path / "gen", n_views=3, width=16, height=12, seed=0, formats=("colmap", "blender"))
+    assert has_poses(tmp_path / "gen" / "colmap") and has_poses(tmp_path / "gen" / "blender")
+    assert not has_poses(tmp_path / "gen" / "colmap" / "images")  # photos only
+    assert not has_poses(tmp_path / "missing")

@@ -1,0 +1,226 @@
+"""The viser viewer seen through headless Chromium (Debian's chromium, software WebGL).
+
+Screenshots are taken over the Chrome DevTools protocol (websockets, a viser dependency).
+Splats of saturated colours must appear in the centre of the page: red after the first
+update, green (and no red) after a live update, neither before any update.
+"""
+from __future__ import annotations
+
+import base64
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from edgs.gaussians import Gaussians
+
+CHROMIUM_NAMES = ("chromium", "chromium-browser")
+
+
+def _find_chromium() -> str | None:
+    for name in CHROMIUM_NAMES:
+        path = shutil.which(name)
+        if path:
+            return path
+    return None
+
+
+@pytest.fixture(scope="module")
+def chromium() -> str:
+    path = _find_chromium()
+    if path is None and shutil.which("apt-get") and os.geteuid() == 0:
+        try:
+            env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
+            subprocess.run(["apt-get", "update"], check=True, capture_output=True, timeout=300, env=env)
+            subprocess.run(["apt-get", "install", "-y", "chromium"], check=True, capture_output=True, timeout=600,
+                           env=env)
+        except (subprocess.SubprocessError, OSError) as exc:
+            pytest.skip(f"chromium is not installed and apt-get could not install it ({exc})")
+        path = _find_chromium()
+    if path is None:
+        pytest.skip("chromium is not installed (apt-get install chromium) and could not be installed")
+    return path
+
+
+class Browser:
+    """Headless Chromium with one page, driven over the DevTools protocol."""
+
+    def __init__(self, executable: str, url: str, width: int = 800, height: int = 600):
+        from websockets.sync.client import connect
+
+        self.profile = tempfile.mkdtemp(prefix="edgs_chromium_")
+        args = [executable, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                "--disable-component-update", "--disable-sync", "--no-first-run", f"--user-data-dir={self.profile}",
+                "--remote-debugging-port=0", f"--window-size={width},{height}", url]
+        self.process = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            port = self._devtools_port()
+            pages = json.load(urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=10))
+            page = next(p for p in pages if p["type"] == "page")
+            self.socket = connect(page["webSocketDebuggerUrl"], max_size=None, open_timeout=10)
+        except BaseException:
+            self.close()
+            raise
+        self._id = 0
+
+    def _devtools_port(self, timeout: float = 30.0) -> int:
+        port_file = Path(self.profile) / "DevToolsActivePort"
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if port_file.is_file() and port_file.read_text().strip():
+                return int(port_file.read_text().split()[0])
+            if self.process.poll() is not None:
+                raise RuntimeError(f"chromium exited with code {self.process.returncode}")
+            time.sleep(0.1)
+        raise TimeoutError("chromium did not open its DevTools port")
+
+    def call(self, method: str, **params) -> dict:
+        self._id += 1
+        self.socket.send(json.dumps({"id": self._id, "method": method, "params": params}))
+        while True:
+            message = json.loads(self.socket.recv(timeout=30))
+            if message.get("id") == self._id:
+                if "error" in message:
+                    raise RuntimeError(f"{method}: {message['error']}")
+                return message["result"]
+
+    def screenshot(self) -> np.ndarray:
+        import imageio.v2 as imageio
+
+        data = base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])
+        return np.asarray(imageio.imread(data))[..., :3]
+
+    def close(self) -> None:
+        if getattr(self, "socket", None) is not None:
+            self.socket.close()
+        self.process.terminate()
+        try:
+            self.process.wait(10)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+        shutil.rmtree(self.profile, ignore_errors=True)
+
+
+def colour_fractions(image: np.ndarray) -> dict[str, float]:
+    """Fractions of strongly red / green pixels in the central 40 % of the screenshot
+    (away from viser's panels and notifications)."""
+    h, w = image.shape[:2]
+    centre = image[int(0.3 * h): int(0.7 * h), int(0.3 * w): int(0.7 * w)].astype(int)
+    r, g, b = centre[..., 0], centre[..., 1], centre[..., 2]
+    return {
+        "red": float(np.mean((r > 150) & (g < 90) & (b < 90))),
+        "green": float(np.mean((g > 120) & (r < 90) & (b < 90))),
+        "std": float(centre.std()),
+    }
+
+
+def wait_for(browser: Browser, predicate, timeout: float = 60.0) -> tuple[np.ndarray, dict]:
+    deadline = time.monotonic() + timeout
+    while True:
+        shot = browser.screenshot()
+        stats = colour_fractions(shot)
+        if predicate(stats) or time.monotonic() > deadline:
+            return shot, stats
+        time.sleep(1.0)
+
+
+def ball_of_splats(rgb, n: int = 1500, seed: int = 0) -> Gaussians:
+    gen = torch.Generator().manual_seed(seed)
+    direction = torch.randn(n, 3, generator=gen)
+    means = direction / direction.norm(dim=1, keepdim=True) * 0.6 * torch.rand(n, 1, generator=gen) ** (1 / 3)
+    colours = torch.tensor(rgb, dtype=torch.float32).expand(n, 3)
+    return Gaussians.create(means, colours, torch.full((n,), 0.06), opacity=0.95, sh_degree=1)
+
+
+def test_splat_arrays_match_the_gaussians():
+    from scipy.spatial.transform import Rotation
+
+    from edgs.app.viewer import splat_arrays
+
+    g = ball_of_splats([0.2, 0.4, 0.9], n=5)
+    rotations = Rotation.random(5, random_state=1)
+    xyzw = rotations.as_quat()
+    g.quats = torch.tensor(xyzw[:, [3, 0, 1, 2]] * 3.0, dtype=torch.float32)  # unnormalised wxyz
+    g.log_scales = torch.log(torch.tensor([[0.1, 0.2, 0.3]] * 5))
+    arrays = splat_arrays(g)
+    R = rotations.as_matrix()
+    expected = R @ np.diag([0.01, 0.04, 0.09]) @ R.transpose(0, 2, 1)
+    np.testing.assert_allclose(arrays["covariances"], expected, atol=1e-6)
+    np.testing.assert_allclose(arrays["rgbs"], [[0.2, 0.4, 0.9]] * 5, atol=1e-5)
+    np.testing.assert_allclose(arrays["opacities"], 0.95, atol=1e-5)
+    assert arrays["opacities"].shape == (5, 1)
+
+
+def test_live_viewer_shows_and_updates_splats_in_chromium(chromium):
+    from edgs.app.viewer import LiveViewer
+    from edgs.train.rendering import gaussians_to_params
+
+    viewer = LiveViewer(host="127.0.0.1", port=0, verbose=False)
+    browser = None
+    try:
+        assert viewer.url.startswith("http://127.0.0.1:")
+        viewer.look_at(np.zeros(3), np.array([2.0, 2.0, 1.5]), np.array([0.0, 0.0, 1.0]))
+        browser = Browser(chromium, viewer.url)
+        assert viewer.wait_for_client(30), "the page never connected to the viewer"
+        time.sleep(3.0)
+        empty = colour_fractions(browser.screenshot())
+        assert empty["red"] < 0.002 and empty["green"] < 0.002, empty
+
+        viewer.update(ball_of_splats([1.0, 0.0, 0.0]), step=10)
+        shot, red = wait_for(browser, lambda s: s["red"] > 0.05)
+        assert red["red"] > 0.05, red  # the splats are drawn...
+        assert red["std"] > empty["std"] + 10, (red, empty)  # ... and the page is not uniform
+
+        # the trainer's callback path: raw parameters (log scales, logits), every N steps
+        params = gaussians_to_params(ball_of_splats([0.0, 1.0, 0.0], seed=1), "cpu")
+        callback = viewer.callback(every=5)
+        callback(7, params)  # not a multiple of 5: ignored
+        assert viewer.num_updates == 1
+        callback(10, params)
+        assert viewer.num_updates == 2
+        _, green = wait_for(browser, lambda s: s["green"] > 0.05 and s["red"] < 0.002)
+        assert green["green"] > 0.05 and green["red"] < 0.002, green
+    finally:
+        if browser is not None:
+            browser.close()
+        viewer.close()
+
+
+def test_view_command_serves_a_ply_on_localhost(chromium, tmp_path):
+    from edgs.app.viewer import free_port
+    from edgs.io.ply import write_ply
+
+    write_ply(tmp_path / "run" / "point_cloud.ply", ball_of_splats([1.0, 0.0, 0.0]))
+    port = free_port()
+    process = subprocess.Popen(
+        [sys.executable, "-m", "edgs", "view", str(tmp_path / "run"), "--port", str(port), "--seconds", "120"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    browser = None
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=2).read(100)
+                break
+            except OSError:
+                assert process.poll() is None, process.stdout.read()
+                assert time.monotonic() < deadline, "edgs view did not start listening"
+                time.sleep(0.3)
+        browser = Browser(chromium, f"http://127.0.0.1:{port}/")
+        _, stats = wait_for(browser, lambda s: s["red"] > 0.03)
+        assert stats["red"] > 0.03, stats
+    finally:
+        if browser is not None:
+            browser.close()
+        process.terminate()
+        process.wait(20)

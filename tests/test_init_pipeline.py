@@ -1,0 +1,205 @@
+"""Whole EDGS initialisation on a generated scene with analytic ground truth."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from edgs.gaussians import sh0_to_rgb
+from edgs.init.config import InitConfig
+from edgs.init.matchers.pixelmap_dis import PixelmapDISMatcher
+from edgs.init.pipeline import _Timer, initialize, process_reference, sample_image
+from edgs.init.sh_fit import eval_sh
+from edgs.init.triangulation import reprojection_error
+
+
+@pytest.fixture(scope="module")
+def generated():
+    from edgs.scene.synthetic import generate_scene
+
+    scene, world = generate_scene(n_views=24, width=256, height=192, seed=0)
+    return scene, world
+
+
+@pytest.fixture(scope="module")
+def init_result(generated):
+    scene, _ = generated
+    return initialize(scene, InitConfig(num_references=3, samples_per_reference=3000), progress=False)
+
+
+def _diag(world):
+    lo, hi = world.bounds
+    return float(np.linalg.norm(np.asarray(hi) - np.asarray(lo)))
+
+
+def test_points_lie_on_the_true_surface(generated, init_result):
+    scene, world = generated
+    g = init_result.gaussians
+    assert len(g) == 3 * 3000
+    X = g.means.double().numpy()
+    d = np.abs(world.distance(X))
+    assert (d < 0.005 * _diag(world)).mean() >= 0.90  # 0.5 % of the world's extent
+    # objects (near the cameras' target) are held to 0.5 % of the camera extent (3DGS's scene extent)
+    lo, hi = world.object_bounds
+    on_objects = np.all((X > np.asarray(lo) - 0.05) & (X < np.asarray(hi) + 0.05), axis=1)
+    assert on_objects.mean() > 0.3
+    assert (d[on_objects] < 0.005 * scene.extent).mean() >= 0.90
+    info = init_result.info
+    assert info["num_gaussians"] == len(g) and info["pairs_matched"] <= 6
+    assert set(init_result.seconds) >= {"matching", "triangulation", "sampling", "colour_sh", "total"}
+    assert float(init_result.seconds) == init_result.seconds["total"]
+
+
+def test_colours_match_unseen_test_views(generated, init_result):
+    scene, world = generated
+    g = init_result.gaussians
+    X = g.means.double().numpy()
+    accurate = np.abs(world.distance(X)) < 0.002 * scene.extent
+    dc_err, sh_err = [], []
+    coefs = torch.cat([g.sh0, g.shN], 1).double().numpy()
+    for t in scene.test_ids:
+        cam = scene.cameras[t]
+        sel = accurate & world.visible(cam, X, tolerance=1e-3)
+        uv, _ = cam.project(X[sel])
+        truth = sample_image(scene.image(t), uv)
+        dc_err.append(np.abs(sh0_to_rgb(g.sh0[sel, 0]).numpy() - truth).mean(1))
+        dirs = X[sel] - cam.center
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        sh_err.append(np.abs(np.clip(eval_sh(coefs[sel], dirs), 0, 1) - truth).mean(1))
+    dc_err, sh_err = np.concatenate(dc_err), np.concatenate(sh_err)
+    assert len(dc_err) > 1000
+    assert np.median(dc_err) < 0.03 and np.median(sh_err) < 0.03
+    assert np.percentile(sh_err, 75) < 0.08
+
+
+def test_gaussian_parameters(generated, init_result):
+    scene, _ = generated
+    g = init_result.gaussians
+    assert g.sh_degree == 3 and g.shN.shape[1:] == (15, 3)
+    np.testing.assert_allclose(torch.sigmoid(g.opacity_logits).numpy(), 0.5, atol=1e-6)
+    assert torch.all(g.quats == torch.tensor([1.0, 0.0, 0.0, 0.0]))
+    assert torch.allclose(g.log_scales[:, 0], g.log_scales[:, 1]) and torch.allclose(g.log_scales[:, 0], g.log_scales[:, 2])
+    # sigma = k * depth / focal in the reference view: the first 3000 points belong to the first reference
+    ref = init_result.info["references"][0]
+    cam = scene.cameras[ref]
+    _, z = cam.project(g.means[:3000].double().numpy())
+    expected = InitConfig().scale_k * z / (0.5 * (cam.fx + cam.fy))
+    np.testing.assert_allclose(torch.exp(g.log_scales[:3000, 0]).numpy(), expected, rtol=1e-4)
+
+
+@pytest.fixture(scope="module")
+def one_reference(generated):
+    scene, _ = generated
+    ref, nbs = scene.train_ids[3], [scene.train_ids[4], scene.train_ids[2]]
+    matcher = PixelmapDISMatcher()
+    matches = [matcher.match(scene.image(ref), scene.image(j)) for j in nbs]
+    return ref, nbs, matches
+
+
+def _violations(scene, ref, nbs, matches, rp, config):
+    """Per sampled point: (min over used neighbours of conf <= tau_corr, max error over used views >= tau_proj)."""
+    cam = scene.cameras[ref]
+    tau = config.reprojection_threshold_px(cam.width, cam.height)
+    pix = rp.pixels
+    uv_ref = np.stack([pix % cam.width + 0.5, pix // cam.width + 0.5], 1)
+    err_ref = reprojection_error(cam.projection, rp.points, uv_ref)
+    bad_conf = np.zeros(len(pix), bool)
+    bad_err = err_ref >= tau
+    for j, (warp, conf) in enumerate(matches):
+        used = rp.neighbour_used[:, j]
+        c = conf.reshape(-1)[pix]
+        e = reprojection_error(scene.cameras[nbs[j]].projection, rp.points, warp.reshape(-1, 2)[pix])
+        bad_conf |= used & (c <= config.tau_corr)
+        bad_err |= used & (e >= tau)
+    assert rp.neighbour_used.any(axis=1).all()
+    return bad_conf, bad_err
+
+
+def test_no_sampled_point_violates_an_active_threshold(generated, one_reference):
+    scene, _ = generated
+    ref, nbs, matches = one_reference
+    cfg = InitConfig(samples_per_reference=4000)
+    rp = process_reference(scene, ref, nbs, matches, cfg, np.random.default_rng(0), _Timer())
+    assert len(rp.points) == 4000 and len(np.unique(rp.pixels)) == 4000
+    bad_conf, bad_err = _violations(scene, ref, nbs, matches, rp, cfg)
+    assert not bad_conf.any() and not bad_err.any()
+    assert rp.stats["multiview_refined"] > 0
+    # the ablation switches really switch the tests off (so the check above can fail)
+    tight = InitConfig(samples_per_reference=4000, tau_proj_px=0.05)
+    for off, index in ((dict(use_reprojection_filter=False), 1), (dict(use_confidence_filter=False), 0)):
+        cfg_off = InitConfig(samples_per_reference=4000, tau_proj_px=0.05, **off)
+        rp_off = process_reference(scene, ref, nbs, matches, cfg_off, np.random.default_rng(0), _Timer())
+        assert _violations(scene, ref, nbs, matches, rp_off, tight)[index].any()
+
+
+def test_confidence_proportional_sampling_prefers_confident_pixels(generated, one_reference):
+    scene, _ = generated
+    ref, nbs, matches = one_reference
+    best = np.max([m[1].reshape(-1) for m in matches], axis=0)
+    means = {}
+    for mode in ("uniform", "confidence"):
+        cfg = InitConfig(samples_per_reference=2000, sampling=mode, use_confidence_filter=False, multiview_refine=False)
+        rp = process_reference(scene, ref, nbs, matches, cfg, np.random.default_rng(0), _Timer())
+        means[mode] = best[rp.pixels].mean()
+    assert means["confidence"] > means["uniform"] + 0.02
+
+
+def test_normalized_scene_gives_the_same_points_in_its_frame(generated):
+    scene, _ = generated
+    cfg = InitConfig(num_references=1, num_neighbours=1, samples_per_reference=500)
+    world = initialize(scene, cfg, progress=False)
+    norm = initialize(scene.normalized(), cfg, progress=False)
+    expected = scene.normalization.apply_points(world.gaussians.means.double().numpy())
+    got = norm.gaussians.means.double().numpy()
+    assert np.median(np.linalg.norm(got - expected, axis=1)) < 1e-4
+    ls_shift = norm.gaussians.log_scales - world.gaussians.log_scales
+    assert torch.allclose(ls_shift, torch.full_like(ls_shift, float(np.log(scene.normalization.scale))), atol=1e-3)
+
+
+def test_cli_writes_ply_json_and_png(generated_scene_dir, tmp_path):
+    from edgs.cli import main
+    from edgs.io.ply import read_ply
+
+    out = tmp_path / "init"
+    rc = main(["init", str(generated_scene_dir.root / "colmap"), "--out", str(out), "--refs", "1",
+               "--neighbours", "1", "--samples", "500", "--quiet"])
+    assert rc == 0
+    summary = json.loads((out / "init.json").read_text())
+    assert summary["num_gaussians"] == 500 and "matching" in summary["seconds"]
+    assert summary["config"]["samples_per_reference"] == 500
+    g = read_ply(out / "init.ply")
+    assert len(g) == 500 and g.shN.shape[1] == 15
+    d = np.abs(generated_scene_dir.world.distance(g.means.double().numpy()))
+    lo, hi = generated_scene_dir.world.bounds
+    assert np.median(d) < 0.005 * np.linalg.norm(np.asarray(hi) - np.asarray(lo))  # world frame
+    assert (out / "init_matches.png").stat().st_size > 10_000
+    assert not list(out.glob("*.tmp*"))
+    assert main(["init", str(tmp_path / "missing"), "--out", str(out)]) == 2
+
+
+def test_point_cloud_instead_of_matching(generated, tmp_path):
+    from plyfile import PlyData, PlyElement
+
+    scene, world = generated
+    pts, rgb = world.sample_surface(1500, seed=5)
+    data = np.empty(len(pts), dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+    for i, k in enumerate("xyz"):
+        data[k] = pts[:, i]
+    for i, k in enumerate(("red", "green", "blue")):
+        data[k] = np.round(rgb[:, i] * 255)
+    path = tmp_path / "cloud.ply"
+    PlyData([PlyElement.describe(data, "vertex")]).write(str(path))
+    res = initialize(scene, InitConfig(matcher="pointcloud", point_cloud=str(path)), progress=False)
+    g = res.gaussians
+    np.testing.assert_allclose(g.means.numpy(), pts.astype(np.float32), atol=1e-6)
+    np.testing.assert_allclose(sh0_to_rgb(g.sh0[:, 0]).numpy(), np.round(rgb * 255) / 255, atol=1e-5)
+    # scale from the nearest training view that sees the point (brute force with the true visibility)
+    X = pts.astype(np.float32).astype(np.float64)
+    seen = np.full(len(X), np.inf)
+    for cam in scene.train_cameras:
+        vis = world.visible(cam, X, tolerance=1e-3)
+        _, z = cam.project(X)
+        seen = np.where(vis, np.minimum(seen, z / cam.fx), seen)
+    ok = np.isfinite(seen)
+    ratio = torch.exp(g.log_scales[:, 0]).numpy()[ok] / seen[ok]
+    assert np.median(np.abs(ratio - 1)) < 1e-3 and (np.abs(ratio - 1) < 0.05).mean() > 0.9

@@ -1,0 +1,226 @@
+"""Training on tiny generated scenes: loss falls, PSNR floor, .ply round trip, resume equivalence,
+strategy behaviour, divergence handling, Ctrl-C, and the train/eval commands."""
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from edgs.errors import EdgsError
+from edgs.train.config import TrainConfig, merge
+from edgs.train.trainer import Trainer, TrainingDiverged
+
+W, H = 64, 48
+# measured on this scene (docs/results.md): sfm init, strategy none, 150 steps -> ~13 dB on the 2 test
+# views (12.96-13.1 over seeds 0..2); the floor leaves ~1 dB for noise in the rasteriser/platform.
+PSNR_FLOOR_150 = 12.0
+
+
+@pytest.fixture(scope="module")
+def tiny_scene():
+    from edgs.scene.synthetic import generate_scene
+
+    scene, _ = generate_scene(n_views=12, width=W, height=H, seed=0, n_points=1000)
+    for i in range(len(scene.cameras)):  # render once for the whole module
+        scene.image(i)
+    return scene
+
+
+def _config(tmp_path, **over):
+    base = {"out": str(tmp_path / "run"), "steps": 60, "init": {"method": "sfm"}, "checkpoint_every": 0,
+            "eval": {"steps": [], "every": 0, "save_renders": True}, "log_every": 1}
+    cfg = merge(TrainConfig(), base)
+    return merge(cfg, over)
+
+
+def _run(cfg, scene, counts=None, stop_after=None, resume=False):
+    callbacks = [lambda s, p: counts.append(len(p["means"]))] if counts is not None else []
+    trainer = Trainer(cfg, scene=scene, progress=False, log=lambda *a: None, callbacks=callbacks)
+    trainer.setup(resume=resume)
+    return trainer, trainer.train(stop_after=stop_after)
+
+
+def test_loss_falls_and_reaches_psnr_floor(tiny_scene, tmp_path):
+    cfg = _config(tmp_path, steps=150, eval={"every": 50})
+    trainer, metrics = _run(cfg, tiny_scene)
+    rows = trainer.history
+    assert [r["step"] for r in rows] == [0, 50, 100, 150]
+    losses = [r["loss"] for r in rows[1:]]
+    assert losses[-1] < 0.85 * losses[0], losses
+    assert rows[-1]["psnr"] > rows[0]["psnr"] + 3.0
+    assert metrics["test"]["psnr"] >= PSNR_FLOOR_150, metrics["test"]
+    assert metrics["test"]["lpips"] is None and "lpips_reason" in metrics
+    # outputs of a finished run
+    out = tmp_path / "run"
+    for name in ("config.yaml", "metrics.json", "convergence.csv", "point_cloud.ply", "psnr_over_time.png"):
+        assert (out / name).is_file(), name
+    saved = json.loads((out / "metrics.json").read_text())
+    assert set(saved["seconds"]) >= {"init", "train", "total"} and saved["steps"] == 150
+    assert len(list((out / "test" / "renders").glob("*.png"))) == len(tiny_scene.test_ids)
+    with open(out / "convergence.csv") as fh:
+        header = next(csv.reader(fh))
+    assert header == ["step", "seconds", "loss", "psnr", "ssim", "num_gaussians"]
+    # the final protocol PSNR (from the PNG files) equals the in-memory one of the last row
+    assert abs(saved["test"]["psnr"] - rows[-1]["psnr"]) < 1e-6
+
+
+def test_ply_round_trip_world_frame(tiny_scene, tmp_path):
+    from edgs.io.ply import read_ply
+    from edgs.train.rendering import gaussians_to_params, render_image
+
+    trainer, _ = _run(_config(tmp_path, steps=20), tiny_scene)
+    world = read_ply(tmp_path / "run" / "point_cloud.ply")
+    back = tiny_scene.normalization.apply_gaussians(world)
+    live = trainer.gaussians()
+    assert torch.allclose(back.means, live.means, atol=1e-5)
+    assert torch.allclose(back.log_scales, live.log_scales, atol=1e-5)
+    for name in ("quats", "opacity_logits", "sh0", "shN"):
+        assert torch.equal(getattr(back, name), getattr(live, name)), name
+    # the world-frame model seen by the world-frame camera = the normalised render
+    cam_w = tiny_scene.cameras[tiny_scene.test_ids[0]]
+    cam_n = trainer.scene.cameras[tiny_scene.test_ids[0]]
+    a = render_image(gaussians_to_params(world, "cpu"), cam_w, 3, tiny_scene.background)
+    b = render_image(trainer.params, cam_n, 3, tiny_scene.background)
+    assert float((a - b).abs().max()) < 2e-3
+
+
+@pytest.mark.parametrize("strategy", ["mcmc", "3dgs"])
+def test_resume_equals_uninterrupted_run(tiny_scene, tmp_path, strategy):
+    over = {"steps": 40, "random_background": True, "checkpoint_every": 0,
+            "strategy": {"name": strategy,
+                         "mcmc": {"refine_start_iter": 5, "refine_every": 10, "cap_max": 1000},
+                         "default": {"refine_start_iter": 5, "refine_every": 15, "reset_every": 25}}}
+    full, _ = _run(_config(tmp_path / "a", **over), tiny_scene)
+    cfg_b = _config(tmp_path / "b", **over)
+    part, result = _run(cfg_b, tiny_scene, stop_after=23)
+    assert result is None and part.step == 23
+    del part
+    torch.manual_seed(12345)  # whatever happens in between must not matter
+    np.random.seed(999)
+    resumed, _ = _run(cfg_b, tiny_scene, resume=True)
+    assert resumed.step == 40
+    for name, p in full.params.items():
+        q = resumed.params[name]
+        assert p.shape == q.shape, name
+        assert torch.allclose(p, q, atol=1e-6, rtol=0), (name, float((p - q).abs().max()))
+
+
+def test_strategy_none_only_shrinks(tiny_scene, tmp_path):
+    counts = []
+    cfg = _config(tmp_path, steps=120, strategy={"name": "none", "edgs": {"prune_opacity": 0.08}})
+    trainer, metrics = _run(cfg, tiny_scene, counts)
+    assert all(b <= a for a, b in zip(counts, counts[1:]))
+    assert counts[-1] < trainer.initial_count  # some pruning happened
+
+
+def test_strategy_3dgs_grows_then_prunes(tiny_scene, tmp_path):
+    counts = []
+    cfg = _config(tmp_path, steps=240, strategy={"name": "3dgs", "default": {
+        "refine_start_iter": 40, "refine_every": 40, "refine_stop_iter": 230, "reset_every": 90,
+        "prune_opa": 0.05}})
+    trainer, _ = _run(cfg, tiny_scene, counts)
+    c = np.array([trainer.initial_count] + counts)
+    d = np.diff(c)
+    grow, shrink = np.flatnonzero(d > 0), np.flatnonzero(d < 0)
+    assert len(grow) and len(shrink), (grow, shrink)
+    assert grow[0] < shrink[-1]
+    assert c.max() > 1.5 * c[0]
+    # changes only happen at refinement steps (multiples of refine_every)
+    assert set(((np.concatenate([grow, shrink]) + 1) % 40).tolist()) == {0}
+
+
+def test_strategy_mcmc_stays_at_cap(tiny_scene, tmp_path):
+    counts = []
+    cfg = _config(tmp_path, steps=200, strategy={"name": "mcmc", "mcmc": {
+        "refine_start_iter": 20, "refine_every": 20, "cap_max": 850}})
+    trainer, _ = _run(cfg, tiny_scene, counts)
+    assert trainer.initial_count < 850
+    assert max(counts) == 850 and counts[-1] == 850
+    first = counts.index(850)
+    assert all(c == 850 for c in counts[first:])
+    assert all(b >= a for a, b in zip(counts, counts[1:]))
+
+
+def test_non_finite_stops_with_last_good_checkpoint(tiny_scene, tmp_path):
+    cfg = _config(tmp_path, steps=30, checkpoint_every=10)
+
+    def poison(step, params):
+        if step == 15:
+            with torch.no_grad():
+                params["means"][0, 0] = float("nan")
+
+    trainer = Trainer(cfg, scene=tiny_scene, progress=False, log=lambda *a: None, callbacks=[poison])
+    trainer.setup()
+    with pytest.raises(TrainingDiverged, match="ckpt_0000010.pt"):
+        trainer.train()
+    ckpts = sorted((tmp_path / "run" / "checkpoints").glob("ckpt_*.pt"))
+    assert [p.name for p in ckpts] == ["ckpt_0000010.pt"]
+
+
+def test_interrupt_writes_checkpoint_and_resumes(tiny_scene, tmp_path):
+    cfg = _config(tmp_path, steps=30)
+    holder = {}
+
+    def interrupt(step, params):
+        if step == 12:
+            holder["trainer"]._stop_requested = True
+
+    trainer = Trainer(cfg, scene=tiny_scene, progress=False, log=lambda *a: None, callbacks=[interrupt])
+    holder["trainer"] = trainer
+    trainer.setup()
+    with pytest.raises(KeyboardInterrupt):
+        trainer.train()
+    assert (tmp_path / "run" / "checkpoints" / "ckpt_0000012.pt").is_file()
+    resumed, metrics = _run(cfg, tiny_scene, resume=True)
+    assert metrics["steps"] == 30 and math.isfinite(metrics["test"]["psnr"])
+
+
+def test_random_init_and_errors(tiny_scene, tmp_path):
+    from edgs.train.trainer import initial_gaussians
+
+    cfg = _config(tmp_path, init={"method": "random", "num_random": 500})
+    norm = tiny_scene.normalized()
+    g, info = initial_gaussians(cfg, norm, tiny_scene, progress=False)
+    lo, hi = np.array(info["box"][0]), np.array(info["box"][1])
+    m = g.means.numpy()
+    assert len(g) == 500 and (m >= lo - 1e-6).all() and (m <= hi + 1e-6).all()
+    centres = np.stack([c.center for c in norm.cameras])
+    assert np.allclose(lo, np.minimum(centres.min(0), norm.points.min(0)))
+    no_points = norm.__class__(**{**norm.__dict__, "points": None})
+    with pytest.raises(EdgsError, match="sparse points"):
+        initial_gaussians(_config(tmp_path), no_points, tiny_scene, progress=False)
+    with pytest.raises(EdgsError, match="unknown strategy"):
+        Trainer(_config(tmp_path, strategy={"name": "bogus"}), scene=tiny_scene, progress=False).setup()
+
+
+def test_train_and_eval_commands(tmp_path, capsys):
+    from edgs.cli import main
+    from edgs.scene.synthetic import write_scene
+
+    scene_dir = write_scene(tmp_path / "scene", n_views=9, width=48, height=32, seed=1,
+                            formats=("colmap", "blender"))
+    (tmp_path / "cfg.yaml").write_text("optim:\n  scales_lr: 0.004\neval:\n  convergence_views: 1\n")
+    out = tmp_path / "run"
+    rc = main(["train", str(scene_dir / "colmap"), "--out", str(out), "--init", "sfm", "--steps", "25",
+               "--eval-steps", "10,25", "--seed", "3", "--config", str(tmp_path / "cfg.yaml"), "--quiet"])
+    assert rc == 0
+    saved = (out / "config.yaml").read_text()
+    assert "scales_lr: 0.004" in saved and "steps: 25" in saved and "seed: 3" in saved
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["steps"] == 25 and metrics["test"]["psnr"] > 5
+    rows = list(csv.DictReader(open(out / "convergence.csv")))
+    assert [int(r["step"]) for r in rows] == [0, 10, 25]
+    capsys.readouterr()
+    assert main(["eval", str(out)]) == 0
+    again = json.loads((out / "metrics.json").read_text())
+    # world-frame re-render of the exported .ply scores the same as the training-time evaluation
+    assert abs(again["test"]["psnr"] - metrics["test"]["psnr"]) < 0.05
+    assert again["seconds"] == metrics["seconds"]
+    # --init sfm on a scene without sparse points: a clear message and exit code 2
+    rc = main(["train", str(scene_dir / "blender"), "--out", str(tmp_path / "r2"), "--init", "sfm",
+               "--steps", "5", "--quiet"])
+    assert rc == 2 and "sparse points" in capsys.readouterr().err
