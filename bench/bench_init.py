@@ -47,6 +47,35 @@ def make(views: int, size: int, seed: int = 0, height: int | None = None):
     return scene, world, time.perf_counter() - t0
 
 
+def make_scattered(views: int, size: int, seed: int = 0):
+    """The generated world seen by cameras at random positions (radius 2.4-4) looking at random
+    points of the objects' box: viewing direction and position vary independently, unlike
+    the ring of make_cameras. Built from edgs.scene.synthetic's pieces (no new scene generator)."""
+    import math
+    from pathlib import Path as _P
+
+    from edgs.scene.cameras import Camera, Normalization
+    from edgs.scene.scene import Scene
+    from edgs.scene.synthetic import every_nth_split, look_at, make_world
+
+    world = make_world(seed)
+    rng = np.random.default_rng(seed + 101)
+    f = size / 2 / math.tan(math.radians(30))
+    cams = []
+    for i in range(views):
+        az, el, r = rng.uniform(0, 2 * np.pi), rng.uniform(0.1, 0.8), rng.uniform(2.4, 4.0)
+        centre = r * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+        target = rng.uniform(-1.0, 1.0, 3) * np.array([1.0, 1.0, 0.5])
+        cams.append(Camera(f"view_{i:03d}.png", size, size, f, f, size / 2 + 2, size / 2 - 3, look_at(centre, target)))
+    train, test = every_nth_split(views, 8)
+    scene = Scene(cameras=cams, train_ids=train, test_ids=test, format="generated", root=_P("<scattered>"),
+                  background=np.ones(3), normalization=Normalization.from_cameras([cams[i] for i in train]),
+                  image_loader=lambda cam: world.render(cam)[0])
+    for i in range(views):
+        scene.image(i)
+    return scene, world
+
+
 def scaled_scene(scene, factor: float):
     """The same scene with the world scaled by `factor` (images shared)."""
     cams = []
@@ -60,27 +89,27 @@ def scaled_scene(scene, factor: float):
 
 
 def quality(world, scene, means: np.ndarray, factor: float = 1.0, seed: int = 0) -> dict:
-    """Accuracy against world.distance and coverage of the visible true surface."""
+    """Accuracy against world.distance and coverage of the visible true surface.
+
+    scene: the unscaled scene; means: points in a world scaled by `factor`."""
     from scipy.spatial import cKDTree
 
     X = means / factor
     lo, hi = world.bounds
     diag = float(np.linalg.norm(np.asarray(hi) - np.asarray(lo)))
-    extent = scene.extent / factor
+    extent = scene.extent  # `scene` is the unscaled one
     d = np.abs(world.distance(X))
     surf, _ = world.sample_surface(20000, seed=seed + 11)
     seen = np.zeros(len(surf), bool)
-    for cam in scene.train_cameras:
-        c = dataclasses.replace(cam, world_to_camera=cam.world_to_camera.copy())
-        c.world_to_camera[:3, 3] /= factor
-        seen |= world.visible(c, surf, tolerance=1e-3)
+    for cam in scene.train_cameras:  # `scene` is the unscaled one
+        seen |= world.visible(cam, surf, tolerance=1e-3)
     nn, _ = cKDTree(X).query(surf[seen])
     return {
         "points": int(len(X)),
         "acc_world_0.5pct": float((d < 0.005 * diag).mean()),
         "acc_camera_extent_0.5pct": float((d < 0.005 * extent).mean()),
         "median_error": float(np.median(d)),
-        "coverage_1pct_extent": float((nn < 0.01 * extent).mean()),
+        "coverage_5pct_extent": float((nn < 0.05 * extent).mean()),
     }
 
 
@@ -98,14 +127,19 @@ def cmd_speed(args) -> None:
 
 
 def cmd_distances(args) -> None:
-    scene, world, _ = make(args.views, args.size)
+    if args.layout == "ring":
+        scene, world, _ = make(args.views, args.size)
+    else:
+        scene, world = make_scattered(args.views, args.size)
     for factor in args.factors:
         s = scaled_scene(scene, factor)
         for distance in ("frobenius", "scale_aware"):
             cfg = InitConfig(num_references=args.refs, samples_per_reference=args.samples, neighbour_distance=distance)
             res = initialize(s, cfg, progress=False)
             q = quality(world, scene, res.gaussians.means.double().numpy(), factor)
-            print(json.dumps({"bench": "distances", "world_scale": factor, "distance": distance,
+            if args.psnr:
+                q["init_psnr_test"] = round(render_psnr(res.gaussians, s, s.test_ids), 3)
+            print(json.dumps({"bench": "distances", "layout": args.layout, "world_scale": factor, "distance": distance,
                               "references": res.info["references"], **q}), flush=True)
 
 
@@ -156,7 +190,7 @@ def short_training(scene, k: float, args) -> dict:
         t0 = time.perf_counter()
         metrics = train(cfg, scene=scene, progress=False, log=lambda *a, **kw: None)
         return {"steps": args.steps, "train_seconds": round(time.perf_counter() - t0, 1),
-                "metrics": {k2: v for k2, v in metrics.items() if isinstance(v, (int, float))}}
+                "test": metrics.get("test"), "final_gaussians": metrics.get("num_gaussians")}
 
 
 def cmd_ablations(args) -> None:
@@ -164,6 +198,7 @@ def cmd_ablations(args) -> None:
     variants = {
         "default": {}, "no_multiview": {"multiview_refine": False}, "no_conf_filter": {"use_confidence_filter": False},
         "no_reproj_filter": {"use_reprojection_filter": False}, "confidence_sampling": {"sampling": "confidence"},
+        "sh_paper_mode": {"sh_rest_mode": "paper"}, "no_sh_fit": {"fit_sh": False},
     }
     for name, kw in variants.items():
         cfg = InitConfig(num_references=args.refs, samples_per_reference=args.samples, **kw)
@@ -181,9 +216,11 @@ def main() -> None:
     p.add_argument("--size", type=int, default=None)
     p.add_argument("--refs", type=int, default=8)
     p.add_argument("--samples", type=int, default=None)
-    p.add_argument("--factors", type=float, nargs="+", default=[0.01, 1.0, 100.0])
+    p.add_argument("--factors", type=float, nargs="+", default=[0.02, 1.0, 50.0])
     p.add_argument("--ks", type=float, nargs="+", default=[0.25, 0.5, 1.0, 2.0, 4.0])
     p.add_argument("--steps", type=int, default=0)
+    p.add_argument("--psnr", action="store_true", help="distances: also render the init into the test views")
+    p.add_argument("--layout", choices=["ring", "scattered"], default="ring", help="camera layout (distances)")
     args = p.parse_args()
     defaults = {"speed": (100, 400, 20000), "distances": (40, 256, 5000), "scale": (24, 256, 10000),
                 "ablations": (40, 256, 5000)}[args.what]

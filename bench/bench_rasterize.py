@@ -55,13 +55,21 @@ def render(params, viewmats, Ks, width, height, backend="cpu"):
     )
 
 
+CPU_TIMES: list = []  # CPU-time medians of the last median_ms calls (process time, all threads)
+
+
 def median_ms(fn, repeats: int) -> float:
+    """Median wall time in ms; the median process CPU time goes to CPU_TIMES (the machine is
+    shared, so CPU time shows what the code costs when the wall clock includes waiting)."""
     fn()  # warm-up (kernel build / load, allocator)
-    times = []
+    times, cpu = [], []
     for _ in range(repeats):
+        c0 = time.process_time()
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    CPU_TIMES.append(1e3 * statistics.median(cpu))
     return 1e3 * statistics.median(times)
 
 
@@ -138,21 +146,24 @@ def main(argv=None):
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, "
           f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY')}, load avg {os.getloadavg()}")
     sizes = [(20_000, 256, 256), (100_000, 512, 384)] + ([] if args.quick else [(500_000, 1024, 768)])
-    print("| Gaussians | image | visible | tile intersections | forward ms | forward+backward ms |")
+    print("| Gaussians | image | visible | tile intersections | forward ms (CPU ms) | forward+backward ms (CPU ms) |")
     print("|---|---|---|---|---|---|")
     for n, w, h in sizes:
         vis, isect = intersections(n, w, h)
         reps = args.repeats if n < 500_000 else max(3, args.repeats // 2)
         f, fb = bench_size(n, w, h, reps)
-        print(f"| {n} | {w}x{h} | {vis} | {isect} | {f:.1f} | {fb:.1f} |", flush=True)
+        cf, cfb = CPU_TIMES[-2:]
+        print(f"| {n} | {w}x{h} | {vis} | {isect} | {f:.1f} ({cf:.0f}) | {fb:.1f} ({cfb:.0f}) |", flush=True)
     if not args.quick:
         f, fb = bench_size(20_000, 256, 256, 3, backend="reference")
         fc, fbc = bench_size(20_000, 256, 256, args.repeats)
         print(f"| 20000 (reference) | 256x256 | | | {f:.1f} | {fb:.1f} |")
         print(f"reference / cpu at 20k 256x256 (same run): forward {f / fc:.1f}x, forward+backward {fb / fbc:.1f}x")
-    print(f"D-SSIM forward+backward 512x384x3: {bench_ssim(args.repeats * 2):.1f} ms")
+    t = bench_ssim(args.repeats * 2)
+    print(f"D-SSIM forward+backward 512x384x3: {t:.1f} ms (CPU {CPU_TIMES[-1]:.1f} ms)")
+    t = bench_train_step(100_000, 512, 384, args.repeats)
     print(f"training step (render + 0.8 L1 + 0.2 D-SSIM + backward + Adam), 100k at 512x384: "
-          f"{bench_train_step(100_000, 512, 384, args.repeats):.1f} ms")
+          f"{t:.1f} ms (CPU {CPU_TIMES[-1]:.0f} ms)")
     print(f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
 
 

@@ -141,3 +141,23 @@ def test_render_train_path_starts_at_the_first_camera(tmp_path):
     assert np.abs(first.astype(int) - expected_first).max() <= 1
     assert np.abs(last.astype(int) - expected_last).max() <= 1
     assert np.abs(first.astype(int) - last).mean() > 3  # different views, not a constant image
+
+
+@pytest.mark.parametrize("make", [orbit_path, spiral_path])
+def test_forward_facing_paths_stay_in_front_of_the_scene(make):
+    from edgs.app.camera_paths import is_forward_facing
+
+    # an LLFF-like capture: a 3x3 grid of cameras in the plane z = -5 looking at the origin
+    grid = [np.array([x, y, -5.0]) for x in (-0.5, 0.0, 0.5) for y in (-0.3, 0.0, 0.3)]
+    cams = [Camera(f"f{i}.png", 64, 48, 50, 50, 32, 24, look_at(c, np.zeros(3), np.array([0, -1.0, 0])))
+            for i, c in enumerate(grid)]
+    assert is_forward_facing(cams) and not is_forward_facing(ring_cameras())
+    path = make(cams, 24)
+    for c in path:
+        assert c.center[2] < -4.0  # never behind or beside the scene
+        assert abs(c.center[0]) <= 0.5 + 1e-9 and abs(c.center[1]) <= 0.3 + 1e-9
+        uv, z = c.project(np.zeros((1, 3)))
+        np.testing.assert_allclose(uv[0], [32, 24], atol=1e-6)  # looking at the focus point
+        assert z[0] > 0
+    xs = [c.center[0] for c in path]
+    assert max(xs) - min(xs) > 0.8  # it does move across the captured range

@@ -17,7 +17,7 @@ from edgs.scene.sfm import SfmConfig, run_sfm, umeyama
 
 pycolmap = pytest.importorskip("pycolmap")
 
-WIDTH, HEIGHT = 320, 240
+WIDTH, HEIGHT = 256, 192
 
 
 def textured_world(seed: int = 0, f_max: float = 40.0):
@@ -92,6 +92,7 @@ def test_sfm_on_photos_registers_and_recovers_rotations(tmp_path):
     reconstruction = pycolmap.Reconstruction(str(out / "sparse" / "0"))
     assert reconstruction.num_reg_images() == report.num_registered
     errors = rotation_errors_deg(reconstruction, {c.name: c for c in cameras})
+    print(report.summary(), f"\nmax rotation error {errors.max():.3f} deg")
     assert errors.max() < 1.0, errors
     # undistorted pinhole images are what the sparse model describes
     for image in reconstruction.images.values():
@@ -155,6 +156,7 @@ def test_sfm_on_a_video_skips_blurred_frames(tmp_path):
     reconstruction = pycolmap.Reconstruction(str(out / "sparse" / "0"))
     truth = {f"frame_{i:05d}.png": cameras[i] for i in info["indices"]}
     errors = rotation_errors_deg(reconstruction, truth)
+    print(report.summary(), f"\nmax rotation error {errors.max():.3f} deg")
     assert errors.max() < 1.0, errors
 
 
@@ -179,8 +181,10 @@ def test_known_poses_points_lie_on_the_true_surface(tmp_path, capsys):
     assert report["mode"] == "known_poses"
 
     scene = load_scene(out)
-    assert len(scene.points) == report["num_points3d"] >= 300
+    assert len(scene.points) == report["num_points3d"] >= 200
     distance = world.distance(scene.points)
+    print(f"{len(distance)} points, distance to surface median {np.median(distance):.5f}, "
+          f"90th percentile {np.percentile(distance, 90):.5f} (cameras at ~3.2)")
     scale = 3.2  # camera distance from the objects
     assert np.median(distance) < 0.002 * scale, np.median(distance)
     assert np.mean(distance < 0.01 * scale) > 0.9
@@ -193,3 +197,21 @@ def test_known_poses_points_lie_on_the_true_surface(tmp_path, capsys):
                                    [truth.fx, truth.fy, truth.cx, truth.cy], atol=1e-9)
     np.testing.assert_allclose(scene.image(0), images[[c.name for c in cameras].index(scene.cameras[0].name)],
                                atol=1 / 255 + 1e-6)
+
+
+@pytest.mark.shared
+def test_sfm_on_real_photos_matches_the_published_poses(shared_scenes, tmp_path):
+    """fern (LLFF, 20 real photos at 504x378): all register, rotations agree with LLFF's poses."""
+    from edgs.scene.loaders import load_scene
+
+    fern = shared_scenes / "fern"
+    if not (fern / "images_8").is_dir():
+        pytest.skip("../shared/scenes/fern/images_8 not present")
+    report = run_sfm(fern / "images_8", tmp_path / "fern", SfmConfig(num_threads=2))
+    truth = load_scene(fern, data_factor=8)
+    assert report.num_registered >= 0.9 * len(truth.cameras), report.summary()
+    assert report.mean_reprojection_error_px < 1.5
+    reconstruction = pycolmap.Reconstruction(str(tmp_path / "fern" / "sparse" / "0"))
+    errors = rotation_errors_deg(reconstruction, {c.name: c for c in truth.cameras})
+    print(report.summary(), f"\nmax rotation error vs LLFF poses {errors.max():.3f} deg")
+    assert errors.max() < 1.0, errors

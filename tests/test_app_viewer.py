@@ -224,3 +224,28 @@ def test_view_command_serves_a_ply_on_localhost(chromium, tmp_path):
             browser.close()
         process.terminate()
         process.wait(20)
+
+
+def test_live_viewer_draws_the_scene_cameras():
+    from scipy.spatial.transform import Rotation
+
+    from edgs.app.viewer import LiveViewer
+    from edgs.scene.scene import Scene
+    from edgs.scene.synthetic import make_cameras
+
+    cameras = make_cameras(5, 32, 24, seed=0)
+    scene = Scene(cameras, [1, 2, 3, 4], [0], image_loader=lambda cam: np.full((24, 32, 3), 0.5, np.float32))
+    viewer = LiveViewer(port=0, scene=scene, verbose=False)
+    try:
+        for index, camera in enumerate(cameras):
+            handle = viewer.server.scene.get_handle_by_name(f"/cameras/{index:05d}")
+            assert handle is not None
+            np.testing.assert_allclose(handle.position, camera.center, atol=1e-6)
+            w, x, y, z = handle.wxyz
+            frustum = Rotation.from_quat([x, y, z, w])  # viser: OpenCV axes, z forward, y down
+            np.testing.assert_allclose(frustum.apply([0, 0, 1.0]), camera.world_to_camera[2, :3], atol=1e-6)
+            np.testing.assert_allclose(frustum.apply([0, 1.0, 0]), camera.world_to_camera[1, :3], atol=1e-6)
+        # the initial view looks at the point the cameras look at (near the origin here)
+        assert np.linalg.norm(viewer.server.initial_camera.look_at) < 0.5
+    finally:
+        viewer.close()

@@ -243,6 +243,7 @@ def test_report_numbers_come_from_result_files(tmp_path):
             assert float(row[3]) == pytest.approx(rec["metrics"]["lpips"], abs=0.0005)
             assert float(row[4]) == pytest.approx(rec["seconds"]["total"], abs=0.05)
             assert int(row[6]) == rec["num_gaussians"]
+            assert float(row[7]) == pytest.approx(rec["curve"][0]["psnr"], abs=0.005)
     # mean table (first "Mean over scenes" = main suite)
     mean_rows = tables["main: mean over scenes"]
     edgs_row = next(r for r in mean_rows if "`edgs`" in r[0])
@@ -337,3 +338,15 @@ def test_equal_recipes_share_one_fingerprint():
     assert fp("main", "3dgs") == fp("inits", "3dgs") == fp("noise", "3dgs")
     assert len({fp("main", "edgs"), fp("components", "no_sh"), fp("noise", "pos_0.01"), fp("motion", "edgs"),
                 fp("main", "edgs_adc")}) == 5
+
+
+def test_sweep_points_use_the_resolved_counts(tmp_path):
+    store = ResultStore(tmp_path / "bench")
+    budget = BUDGETS["tiny"]
+    run_suite(SUITES["sweeps"], _specs()[:1], budget, store, FakeRunner(), progress=False)
+    assert store.load("sweeps", "alpha", "refs_x2")["x"] == 2 * budget.num_refs
+    assert store.load("sweeps", "alpha", "matches_x0.5")["x"] == round(0.5 * budget.matches_per_ref)
+    assert store.load("sweeps", "alpha", "nn_3")["x"] == 3
+    assert store.load("sweeps", "alpha", "nn_3")["recipe"]["edgs"]["neighbours"] == 3
+    # the sweep's x=1 points are one run (the default recipe), copied, not retrained
+    assert store.load("sweeps", "alpha", "nn_2")["reused_from"] == "sweeps/refs_x1"

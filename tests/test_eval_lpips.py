@@ -34,7 +34,7 @@ def random_lpips(tmp_path):
     return metric
 
 
-def _images(seed=0, h=40, w=48):
+def _images(seed=0, h=32, w=32):
     rng = np.random.default_rng(seed)
     a = rng.uniform(0, 1, (h, w, 3)).astype(np.float32)
     b = np.clip(a + 0.2 * rng.standard_normal((h, w, 3)), 0, 1).astype(np.float32)

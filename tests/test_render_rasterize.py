@@ -131,6 +131,13 @@ def test_antialiased_mode_and_post_activation_colours():
     assert_same(out, ref, 1e-10, 1e-8)
 
 
+def test_per_camera_sh_coefficients():
+    scene = make_scene(150, 40, 32, n_cameras=2, seed=16)
+    g = torch.Generator().manual_seed(1)
+    scene["colors"] = torch.randn(2, 150, 16, 3, generator=g, dtype=torch.float64) * 0.3
+    assert_same(run(scene, 40, 32, "cpu"), run(scene, 40, 32, "reference"), 1e-10, 1e-8)
+
+
 @pytest.mark.parametrize("degree", [0, 1, 2])
 def test_lower_sh_degrees_with_extra_coefficients(degree):
     scene = make_scene(120, 32, 32, seed=5)  # K = 16 coefficients, fewer used

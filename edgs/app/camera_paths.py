@@ -95,11 +95,53 @@ def _orbit_frame(cameras: list[Camera]):
     return centre, up, e1, e2, radius, heights
 
 
+def is_forward_facing(cameras: list[Camera], threshold: float = 0.8) -> bool:
+    """True when the cameras all look roughly the same way (an LLFF-style capture), i.e. the
+    mean of their unit viewing directions is longer than `threshold`; around-the-object
+    captures give a short mean."""
+    forward = np.stack([c.camera_to_world[:3, 2] for c in cameras])
+    forward /= np.linalg.norm(forward, axis=1, keepdims=True)
+    return bool(np.linalg.norm(forward.mean(0)) > threshold)
+
+
+def _facing_path(cameras: list[Camera], n_frames: int, turns: float, depth_swing: float) -> list[np.ndarray]:
+    """Forward-facing captures: circles in the plane of the cameras (LLFF style), around
+    their mean centre, radius = 90th percentile of their spread, looking at the focus point;
+    `depth_swing` moves the camera back and forth along the view axis (times the radius)."""
+    centers = np.stack([c.center for c in cameras])
+    mean_centre = centers.mean(0)
+    forward = np.mean([c.camera_to_world[:3, 2] for c in cameras], axis=0)
+    forward /= np.linalg.norm(forward)
+    up = up_vector(cameras)
+    up = up - (up @ forward) * forward
+    up /= np.linalg.norm(up)
+    right = np.cross(forward, up)
+    offsets = centers - mean_centre
+    radius_x = float(np.percentile(np.abs(offsets @ right), 90)) or 1e-3
+    radius_y = float(np.percentile(np.abs(offsets @ up), 90)) or 1e-3
+    target = focus_point(cameras)
+    if (target - mean_centre) @ forward <= 0:  # parallel axes: look ahead at the cameras' spread
+        target = mean_centre + forward * 10 * max(radius_x, radius_y)
+    poses = []
+    for t in np.arange(n_frames) / n_frames:
+        a = 2 * np.pi * turns * t
+        position = (mean_centre + radius_x * np.cos(a) * right + radius_y * np.sin(a) * up
+                    + depth_swing * max(radius_x, radius_y) * np.sin(2 * np.pi * t) * forward)
+        poses.append(look_at(position, target, up))
+    return poses
+
+
 def orbit_path(
     cameras: list[Camera], n_frames: int, width: int | None = None, height: int | None = None,
     radius_scale: float = 1.0,
 ) -> list[Camera]:
-    """One full turn around the scene centre at the cameras' median radius and mean height."""
+    """One full turn around the scene centre at the cameras' median radius and mean height.
+
+    Forward-facing captures (is_forward_facing) get a circle in the cameras' plane instead,
+    so that the path never goes behind the scene.
+    """
+    if is_forward_facing(cameras):
+        return _with_poses(_template(cameras, width, height), _facing_path(cameras, n_frames, 1.0, 0.0), "orbit")
     centre, up, e1, e2, radius, heights = _orbit_frame(cameras)
     radius *= radius_scale
     h = float(np.mean(heights))
@@ -113,7 +155,14 @@ def spiral_path(
     turns: float = 2.0, radius_scale: float = 1.0,
 ) -> list[Camera]:
     """`turns` turns around the centre while the height goes from the lowest to the highest
-    camera height and back (cosine), so the video covers the captured range of elevations."""
+    camera height and back (cosine), so the video covers the captured range of elevations.
+
+    Forward-facing captures get an LLFF-style spiral in the cameras' plane that also moves
+    back and forth along the viewing direction.
+    """
+    if is_forward_facing(cameras):
+        poses = _facing_path(cameras, n_frames, turns, 0.5)
+        return _with_poses(_template(cameras, width, height), poses, "spiral")
     centre, up, e1, e2, radius, heights = _orbit_frame(cameras)
     radius *= radius_scale
     lo, hi = float(np.percentile(heights, 10)), float(np.percentile(heights, 90))

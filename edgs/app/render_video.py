@@ -69,9 +69,9 @@ def load_run(path: str | Path, load_scene: bool = True) -> RunData:
         if not scene_path.is_absolute() and not scene_path.exists():
             scene_path = run_dir / scene_path
         if scene_path.exists():
-            from edgs.scene import load_scene as _load_scene
+            from edgs.app.run import load_scene_any
 
-            scene = _load_scene(scene_path, format=config.get("scene_format") or None,
+            scene = load_scene_any(scene_path, format=config.get("scene_format") or None,
                                 data_factor=int(config.get("data_factor") or 1))
             cameras = scene.train_cameras or scene.cameras
             background = np.asarray(scene.background, dtype=np.float64)
@@ -159,6 +159,7 @@ def write_video(
         png_dir = Path(png_dir)
         png_dir.parent.mkdir(parents=True, exist_ok=True)
         tmp_png = Path(tempfile.mkdtemp(prefix=f".{png_dir.name}.tmp-", dir=png_dir.parent))
+    gaussians = gaussians.to(device)  # once, not per frame
     writer = imageio.get_writer(
         str(tmp_video), format="FFMPEG", fps=float(fps), codec="libx264", pixelformat="yuv420p",
         quality=8, macro_block_size=1, ffmpeg_log_level="error",
@@ -196,7 +197,7 @@ def _only_frames(folder: Path) -> bool:
 def render_run(
     run: str | Path, path: str = "orbit", out: str | Path = "video.mp4", frames: int = 120, fps: float = 30.0,
     png_dir: str | Path | None = None, width: int | None = None, height: int | None = None,
-    device: str = "cpu", background=None,
+    device: str = "cpu", background=None, progress: bool = True,
 ) -> dict:
     """`edgs render`: the run's splats along an orbit/spiral/train path to a video."""
     from edgs.app.camera_paths import make_path
@@ -210,7 +211,8 @@ def render_run(
     cameras = sorted(data.cameras, key=lambda c: c.name)
     path_cameras = make_path(path, cameras, frames, width, height)
     bg = data.background if background is None else np.asarray(background, float)
-    result = write_video(data.gaussians, path_cameras, out, fps=fps, png_dir=png_dir, background=bg, device=device)
+    result = write_video(data.gaussians, path_cameras, out, fps=fps, png_dir=png_dir, background=bg, device=device,
+                         progress=progress)
     result["path"] = path
     result["ply"] = str(data.ply)
     return result

@@ -123,7 +123,8 @@ def run_pipeline(
         _stage(3, total, f"video: {video_path} path, {video_frames} frames")
         start = time.perf_counter()
         result = render_run(out, path=video_path, out=out / "video.mp4", frames=video_frames, fps=fps,
-                            device=config.device if config.device not in ("", "auto") else _auto_device())
+                            device=config.device if config.device not in ("", "auto") else _auto_device(),
+                            progress=progress)
         timings["video"] = time.perf_counter() - start
         summary["video"] = result["video"]
     summary["seconds"] = timings

@@ -71,10 +71,17 @@ def extract_video_frames(video: str | Path, out_dir: str | Path, num_frames: int
     total = count_video_frames(video)
     k = min(int(num_frames), total)
     segment_of = segment_of_frames(total, k)
-    best_score = np.full(k, -1.0)
-    best_frame: list[np.ndarray | None] = [None] * k
-    best_index = np.full(k, -1)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    # frames arrive in order, so only the current segment's best frame is held in memory
+    chosen: list[int] = []
     scores: list[float] = []
+    best = {"segment": -1, "score": -1.0, "frame": None, "index": -1}
+
+    def flush() -> None:
+        if best["frame"] is not None:
+            imageio.imwrite(out_dir / f"frame_{best['index']:05d}.png", best["frame"])
+            chosen.append(int(best["index"]))
+
     try:
         reader = imageio.get_reader(str(video), format="FFMPEG")
     except Exception as exc:
@@ -86,22 +93,20 @@ def extract_video_frames(video: str | Path, out_dir: str | Path, num_frames: int
             frame = np.asarray(frame)[..., :3]
             score = sharpness(frame)
             scores.append(score)
-            s = segment_of[i]
-            if score > best_score[s]:
-                best_score[s], best_frame[s], best_index[s] = score, frame, i
+            segment = int(segment_of[i])
+            if segment != best["segment"]:
+                flush()
+                best.update(segment=segment, score=-1.0, frame=None, index=-1)
+            if score > best["score"]:
+                best.update(score=score, frame=frame.copy(), index=i)
     except Exception as exc:  # a truncated stream: keep what decoded
         if not scores:
             raise SceneError(f"{video}: cannot decode this video ({_first_line(exc)})") from exc
     finally:
         reader.close()
+    flush()
     if not scores:
         raise SceneError(f"{video}: the video has no decodable frames")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    chosen = []
-    for s in range(k):
-        if best_frame[s] is not None:
-            imageio.imwrite(out_dir / f"frame_{best_index[s]:05d}.png", best_frame[s])
-            chosen.append(int(best_index[s]))
     return {"num_frames": len(scores), "selected": len(chosen), "indices": chosen, "scores": scores}
 
 

@@ -100,6 +100,33 @@ def matrix_to_wxyz(rotation: np.ndarray) -> np.ndarray:
     return np.array([w, x, y, z])
 
 
+def _thumbnail(scene, index: int, side: int) -> np.ndarray | None:
+    """A small uint8 RGB copy of camera `index`'s image, or None.
+
+    Read from the file at reduced resolution when there is one (so that showing a
+    large scene does not decode and cache every full image), else from the scene.
+    """
+    import cv2
+
+    camera = scene.cameras[index]
+    try:
+        rgb = None
+        path = getattr(camera, "image_path", None)
+        if path is not None and Path(path).is_file():
+            bgr = cv2.imread(str(path), cv2.IMREAD_REDUCED_COLOR_4)
+            if bgr is not None:
+                rgb = bgr[..., ::-1].astype(np.float32) / 255.0
+        if rgb is None and scene.image_loader is not None:
+            rgb = scene.image(index)
+        if rgb is None:
+            return None
+        s = side / max(rgb.shape[:2])
+        small = cv2.resize(np.ascontiguousarray(rgb), None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
+        return (np.clip(small, 0, 1) * 255 + 0.5).astype(np.uint8)
+    except Exception:  # a thumbnail is decoration; never fail the viewer for it
+        return None
+
+
 def free_port(host: str = "127.0.0.1") -> int:
     """A TCP port that is free on `host` right now."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
@@ -147,6 +174,8 @@ class LiveViewer:
             self.add_cameras(scene, thumbnails=thumbnails)
         if verbose:
             print(f"viewer: open {self.url} in a browser", flush=True)
+            if host not in ("127.0.0.1", "localhost", "::1"):
+                print(f"viewer: listening on {host}, so other machines on the network can connect", flush=True)
 
     @property
     def url(self) -> str:
@@ -181,8 +210,6 @@ class LiveViewer:
     def add_cameras(self, scene, thumbnails: bool = True, thumbnail_side: int = 96, max_thumbnails: int = 300) -> None:
         """Frustums of the cameras of `scene` (a Scene, or a list of Cameras) with image
         thumbnails when the scene has images; train cameras blue, test cameras orange."""
-        import cv2
-
         if isinstance(scene, (list, tuple)):
             cameras, scene, thumbnails = list(scene), None, False
         else:
@@ -201,14 +228,8 @@ class LiveViewer:
         self.look_at(target, target + 1.3 * (centers[0] - target), up)
         for index, camera in enumerate(cameras):
             image = None
-            if thumbnails and index < max_thumbnails and scene.image_loader is not None:
-                try:
-                    rgb = scene.image(index)
-                    s = thumbnail_side / max(rgb.shape[:2])
-                    image = cv2.resize(rgb, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
-                    image = (np.clip(image, 0, 1) * 255).astype(np.uint8)
-                except Exception:  # a thumbnail is decoration; never fail the viewer for it
-                    image = None
+            if thumbnails and index < max_thumbnails:
+                image = _thumbnail(scene, index, thumbnail_side)
             c2w = camera.camera_to_world
             self.server.scene.add_camera_frustum(
                 f"/cameras/{index:05d}",
@@ -271,11 +292,24 @@ def serve(
             direction = np.array([1.0, 1.0, 0.7]) / np.linalg.norm([1.0, 1.0, 0.7])
             viewer.look_at(centre, centre + 3.0 * radius * direction, np.array([0.0, 0.0, 1.0]))
         print("viewer: press Ctrl-C to stop", flush=True)
+        _stop_on_sigterm()
         deadline = None if seconds is None else time.monotonic() + seconds
         while deadline is None or time.monotonic() < deadline:
             time.sleep(0.5)
     finally:
         viewer.close()
+
+
+def _stop_on_sigterm() -> None:
+    """Treat SIGTERM like Ctrl-C (a clean shutdown instead of a native library's crash report)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        def handler(signum, frame):
+            raise KeyboardInterrupt
+
+        signal.signal(signal.SIGTERM, handler)
 
 
 def find_ply(path: str | Path) -> Path:

@@ -103,8 +103,9 @@ def run(args) -> int:
                     recipe = {k: v for k, v in job.recipe().items() if v not in (0, 0.0, 1, False) or k == "init"}
                     print(f"{s.name}/{spec.name}/{c.name}\t{budget.steps} steps\t{recipe}")
         total, unknown = estimate_seconds(jobs, store)
-        print(f"{len(jobs)} jobs; estimated {total / 60:.0f} min on this machine from earlier runs in {args.out}"
-              + (f" ({unknown} jobs without a measurement of their scene)" if unknown else ""))
+        unique = len({(j.scene.name, j.fingerprint()) for j in jobs})
+        print(f"{len(jobs)} jobs, {unique} distinct runs; estimated {total / 60:.0f} min on this machine from earlier runs in {args.out}"
+              + (f" ({unknown} runs without a measurement of their scene)" if unknown else ""))
         return 0
     if not args.report_only:
         from edgs.bench.suites import PRESETS

@@ -43,6 +43,12 @@ def final_curve_value(record: dict, name: str):
     return values[-1] if values else None
 
 
+def first_curve_value(record: dict, name: str):
+    """The value of `name` at the first curve point (step 0: the init as rendered)."""
+    values = [p[name] for p in record.get("curve") or [] if _finite(p.get(name))]
+    return values[0] if values else None
+
+
 def _finite(v) -> bool:
     return isinstance(v, (int, float)) and not math.isnan(v)
 
@@ -62,23 +68,27 @@ def _md_table(header: list[str], rows: list[list[str]]) -> list[str]:
 def metrics_table(records: list[dict], config_order: list[str]) -> tuple[list[str], list[str]]:
     """Rows of one scene: config, PSNR, SSIM, LPIPS, wall s (incl. init), init s, #Gaussians."""
     by_config = {r["config"]: r for r in records}
-    rows, reasons = [], []
+    rows, reasons, lpips_missing = [], [], {}
     for name in config_order:
         r = by_config.get(name)
         if r is None:
             continue
         if r.get("status") != "ok":
-            rows.append([f"{r['label']} (`{name}`)", *([r.get("status", "?")] + [""] * 5)])
+            rows.append([f"{r['label']} (`{name}`)", *([r.get("status", "?")] + [""] * 6)])
             reasons.append(f"`{name}` {r.get('status')}: {r.get('reason', '')}")
             continue
         seconds = r.get("seconds") or {}
         lp = metric(r, "lpips")
-        if lp is None and metric(r, "lpips_reason"):
-            reasons.append(f"LPIPS n/a for `{name}`: {metric(r, 'lpips_reason')}")
+        if lp is None:
+            lpips_missing.setdefault(metric(r, "lpips_reason") or "not reported", []).append(f"`{name}`")
         rows.append([f"{r['label']} (`{name}`)", fmt(metric(r, "psnr"), 2), fmt(metric(r, "ssim"), 3), fmt(lp, 3),
-                     fmt(seconds.get("total"), 1), fmt(seconds.get("init"), 1), fmt_count(r.get("num_gaussians"))])
-    header = ["configuration", "PSNR ↑", "SSIM ↑", "LPIPS ↓", "wall s (incl. init)", "init s", "#Gaussians"]
-    return _md_table(header, rows), sorted(set(reasons))
+                     fmt(seconds.get("total"), 1), fmt(seconds.get("init"), 1), fmt_count(r.get("num_gaussians")),
+                     fmt(first_curve_value(r, "psnr"), 2)])
+    for reason, names in lpips_missing.items():
+        reasons.append(f"LPIPS n/a for {', '.join(names)}: {reason}")
+    header = ["configuration", "PSNR ↑", "SSIM ↑", "LPIPS ↓", "wall s (incl. init)", "init s", "#Gaussians",
+              "PSNR at step 0"]
+    return _md_table(header, rows), reasons
 
 
 def mean_table(records: list[dict], config_order: list[str], scenes: list[str]) -> list[str]:
@@ -228,7 +238,9 @@ def plot_motion(records: list[dict], path: Path) -> Path | None:
             for label, v in vals.items():
                 ax.hist(np.clip(v, lo, hi), bins=bins, alpha=0.5, label=label)
             ax.set_xscale("log")
+            ax.xaxis.set_minor_formatter(plt.NullFormatter())
             ax.set_title(f"{scene}: {title}", fontsize=9)
+            ax.set_xlabel("normalised scene units" if "position" in key else "RGB")
         axes[i][0].legend(fontsize=7)
     fig.tight_layout()
     return _save(fig, path)
@@ -294,6 +306,7 @@ def suite_section(suite: Suite, store: ResultStore, scenes: list[str], figures_d
         if suite.baseline:
             lines += _time_to_target_lines(suite, by_scene, facts)
     elif suite.kind == "sweep":
+        facts += _sweep_facts(suite, records)
         fig = plot_sweep(records, figures_dir / f"{stem}_sweep.png")
         if fig:
             lines += ["", f"![{suite.title}]({_rel(fig, report_dir)})"]
@@ -334,6 +347,21 @@ def _time_to_target_lines(suite: Suite, by_scene: dict, facts: list[str]) -> lis
     return ["", f"Time to reach the {base_label} final PSNR / SSIM (from convergence.csv, linear interpolation, "
                 "wall time incl. init; % of the baseline's wall time):", "",
             *_md_table(["scene", "configuration", "to PSNR", "to SSIM"], rows)]
+
+
+def _sweep_facts(suite: Suite, records: list[dict]) -> list[str]:
+    """Per scene and sweep: final PSNR at the smallest and the largest swept value."""
+    facts = []
+    ok = [r for r in records if r.get("status") == "ok" and r.get("x") is not None and _finite(metric(r, "psnr"))]
+    for scene in sorted({r["scene"] for r in ok}):
+        for group in sorted({r["group"] for r in ok if r["scene"] == scene}):
+            pts = sorted((r["x"], metric(r, "psnr")) for r in ok if r["scene"] == scene and r["group"] == group)
+            if len(pts) < 2:
+                continue
+            best = max(pts, key=lambda p: p[1])
+            facts.append(f"{suite.name}/{scene}, {group}: PSNR {pts[0][1]:.2f} dB at {pts[0][0]:g}, "
+                         f"{pts[-1][1]:.2f} dB at {pts[-1][0]:g} (best {best[1]:.2f} dB at {best[0]:g}).")
+    return facts
 
 
 def _diff(a, b):
@@ -397,6 +425,14 @@ def write_report(path: str | Path, suites: list[Suite], store: ResultStore, scen
         section, facts = suite_section(s, store, scenes, figures_dir, report_dir)
         body += section
         all_facts += facts
+    lines += ["Protocol at CPU budgets: every configuration of a suite gets the same step budget; the step "
+              "thresholds of the authors' 30k-step schedule (position-LR decay, EDGS pruning / opacity decay, "
+              "ADC and MCMC refine windows, opacity reset) are scaled by steps / 30000 (`scale_schedule`), the SH "
+              "degree grows every 1000 x steps / 30000 steps; learning rates are the paper's. Wall time includes "
+              "initialisation (and any harness-side init post-processing), excludes evaluation. Curves are test "
+              "PSNR / SSIM on a few test views rendered in memory; final metrics use all test views (3DGS protocol). "
+              "EDGS init sizes are scaled to the budget (the paper: 180 references x 20k matches); 'EDGS init + "
+              "ADC/MCMC' uses 140/180 of the references and 8.5k/20k of the matches, as in Table ours_plus_adc.", ""]
     lines += ["How to reproduce (results are resumable; a finished configuration is never recomputed):", "",
               "```", "edgs bench quick   # <= 20 min on 2 CPU cores: main configurations on generated + dtu_scan24",
               "edgs bench full    # every suite on lego, fern, dtu_scan24 at the full budget",

@@ -230,6 +230,16 @@ def run_suite(suite: Suite, scenes: list[SceneSpec], budget: Budget, store: Resu
     return summary
 
 
+def _sweep_x(job: Job):
+    """The x value of a sweep point: config.x, or the recipe entry named by config.x_from."""
+    if not job.config.x_from:
+        return job.config.x
+    value = job.recipe()
+    for key in job.config.x_from.split("."):
+        value = value.get(key) if isinstance(value, dict) else None
+    return value if value is not None else job.config.x
+
+
 def _base_record(job: Job, fp: str, command: str) -> dict:
     return {
         "schema": SCHEMA_VERSION,
@@ -237,7 +247,7 @@ def _base_record(job: Job, fp: str, command: str) -> dict:
         "scene": job.scene.name,
         "config": job.config.name,
         "label": job.config.label,
-        "x": job.config.x,
+        "x": _sweep_x(job),
         "group": job.config.group,
         "fingerprint": fp,
         "recipe": job.recipe(),
@@ -253,7 +263,8 @@ def _base_record(job: Job, fp: str, command: str) -> dict:
 def estimate_seconds(jobs: list[Job], store: ResultStore) -> tuple[float, int]:
     """Predicted wall time of `jobs` from finished results in `store`: 0 for a job already
     finished; else, per scene, the median of init + (train seconds per step) x steps + the
-    evaluation overhead over earlier runs of that scene. Returns (seconds, jobs without data)."""
+    evaluation overhead over earlier runs of that scene; a recipe shared by several suites
+    counts once. Returns (seconds, runs without data)."""
     import statistics
 
     per_scene: dict[str, list[tuple[float, float, float]]] = {}
@@ -265,11 +276,12 @@ def estimate_seconds(jobs: list[Job], store: ResultStore) -> tuple[float, int]:
         overhead = max(0.0, (r.get("elapsed") or 0.0) - sec.get("total", 0.0))
         per_scene.setdefault(r["scene"], []).append(
             (sec.get("init", 0.0), sec.get("train", 0.0) / r["steps"], overhead))
-    total, unknown = 0.0, 0
+    total, unknown, seen = 0.0, 0, set()
     for job in jobs:
-        done = store.load(job.suite, job.scene.name, job.config.name)
-        if done and done.get("status") == "ok" and done.get("fingerprint") == job.fingerprint():
-            continue
+        fp = job.fingerprint()
+        if fp in seen or store.find_ok(job.scene.name, fp) is not None:
+            continue  # the same recipe runs once (or has finished already)
+        seen.add(fp)
         samples = per_scene.get(job.scene.name)
         if not samples:
             unknown += 1

@@ -45,7 +45,8 @@ class BenchConfig:
         train_views: train on this many uniformly spaced training views (0: all).
         track_motion: record positions/colours of a fixed subset of Gaussians over training.
         requires: a capability the runner must have ("roma"), else the config is skipped.
-        x: the value on the x-axis of a sweep plot; group: which sweep it belongs to.
+        x: the value on the x-axis of a sweep plot; group: which sweep it belongs to;
+            x_from: take x from the resolved recipe instead ("edgs.num_refs": the actual count).
     """
 
     name: str
@@ -64,6 +65,7 @@ class BenchConfig:
     requires: str = ""
     x: float | None = None
     group: str = ""
+    x_from: str = ""
 
     @property
     def needs_init_postprocess(self) -> bool:
@@ -178,13 +180,13 @@ def _sweep_configs() -> tuple[BenchConfig, ...]:
     out = []
     for scale in (0.25, 0.5, 1.0, 2.0):
         out.append(BenchConfig(f"refs_x{scale:g}", f"reference views x{scale:g}", refs_scale=scale,
-                               x=scale, group="reference views (x budget)"))
+                               x=scale, group="reference views", x_from="edgs.num_refs"))
     for k in (1, 2, 3, 4):
         out.append(BenchConfig(f"nn_{k}", f"{k} neighbours", init_options={"neighbours": k},
                                x=k, group="nearest neighbours"))
     for scale in (0.25, 0.5, 1.0, 2.0):
         out.append(BenchConfig(f"matches_x{scale:g}", f"matches per ref x{scale:g}", matches_scale=scale,
-                               x=scale, group="samples per reference (x budget)"))
+                               x=scale, group="samples per reference", x_from="edgs.matches_per_ref"))
     out.append(BenchConfig("3dgs", "3DGS (ADC)", init="baseline", strategy="3dgs"))
     return tuple(out)
 

@@ -111,7 +111,7 @@ def evaluate_run_dir(run_dir: str | Path, lpips_weights: str = "", device: str =
     from edgs.io.ply import read_ply
     from edgs.train.config import load_config
     from edgs.train.rendering import gaussians_to_params
-    from edgs.train.trainer import load_world_scene, pick_device, write_json
+    from edgs.train.trainer import load_world_scene, pick_device, resolve_background, write_json
 
     run_dir = Path(run_dir)
     if not (run_dir / "config.yaml").is_file():
@@ -132,7 +132,8 @@ def evaluate_run_dir(run_dir: str | Path, lpips_weights: str = "", device: str =
     lpips, reason = build_lpips(lpips_weights or config.eval.lpips_weights, config.eval.lpips_input_range, device)
     cameras = scene.test_cameras
     images = [scene.image(i) for i in scene.test_ids]
-    result = evaluate_views(params, cameras, images, gaussians.sh_degree, scene.background, run_dir,
+    result = evaluate_views(params, cameras, images, gaussians.sh_degree, resolve_background(config.background, scene),
+                            run_dir,
                             lpips, reason, progress)
     metrics_path = run_dir / "metrics.json"
     previous = json.loads(metrics_path.read_text()) if metrics_path.is_file() else {}

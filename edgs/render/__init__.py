@@ -2,5 +2,6 @@
 from edgs import _env  # noqa: F401
 
 from edgs.render.rasterize import rasterize
+from edgs.render.ssim import dssim, fused_ssim
 
-__all__ = ["rasterize"]
+__all__ = ["rasterize", "fused_ssim", "dssim"]

@@ -19,7 +19,7 @@ import tempfile
 from pathlib import Path
 
 SOURCES = ("raster.cpp", "project.h", "ssim.cpp")
-FLAGS = ("-O3", "-march=native", "-fopenmp", "-shared", "-fPIC", "-std=c++17", "-fno-math-errno")
+FLAGS = ("-O3", "-march=native", "-fopenmp", "-shared", "-fPIC", "-std=c++17", "-fno-math-errno", "-fno-trapping-math")
 LIB_NAME = "libedgs_kernels.so"
 
 _state: dict = {"lib": None, "error": None}

@@ -15,6 +15,7 @@ float32 and float64 are supported; memory is O(N C + intersections + pixels).
 from __future__ import annotations
 
 import ctypes
+import os
 
 import torch
 
@@ -48,10 +49,10 @@ def _lib():
             f.argtypes = proj_common + [_P] * 11
             f.restype = None
             f = _fns[("bin_count", suffix)] = lib[f"edgs_bin_count_{suffix}"]
-            f.argtypes = [_L, _L, _P, _P, _P, _I, _I, _I, _P]
+            f.argtypes = [_L, _L, _P, _P, _P, _P, _P, _P, _I, _I, _I, _I, _P, _P, _P]
             f.restype = _L
             f = _fns[("bin_fill", suffix)] = lib[f"edgs_bin_fill_{suffix}"]
-            f.argtypes = [_L, _L, _P, _P, _P, _P, _I, _I, _I, _P, _P, _I]
+            f.argtypes = [_L, _L, _P, _P, _P, _P, _P, _I, _I, _I, _I, _P, _P, _P, _P, _P]
             f.restype = None
             f = _fns[("raster_fwd", suffix)] = lib[f"edgs_raster_fwd_{suffix}"]
             f.argtypes = [_I, _I, _I, _I] + [_P] * 8 + [_I] + [_P] * 4
@@ -83,6 +84,10 @@ def ptr(t: torch.Tensor | None):
 
 
 def n_threads() -> int:
+    """Kernel threads: $EDGS_NUM_THREADS if set, else torch.get_num_threads()."""
+    env = os.environ.get("EDGS_NUM_THREADS")
+    if env:
+        return max(1, int(env))
     return max(1, torch.get_num_threads())
 
 
@@ -169,19 +174,24 @@ def project(means, quats, scales, opacities, sh, viewmats, Ks, width, height, ep
 # ------------------------------------------------------------------------------------------
 # binning + compositing
 # ------------------------------------------------------------------------------------------
-def bin_tiles(means2d, radii, depths, camera_ids, C, N_dense, width, height):
-    """Per-tile lists of entries in depth order: (tile_offsets [C*T+1] int64, tile_list [n_isect] int32)."""
+def bin_tiles(means2d, radii, depths, camera_ids, C, N_dense, width, height, conics, opacities):
+    """Per-tile lists of entries in depth order: (tile_offsets [C*T+1] int64, tile_list [n_isect] int32).
+
+    An entry goes to the tiles of its radii box whose pixel centres its alpha >= 1/255 ellipse reaches."""
     dtype = means2d.dtype
     M = means2d.shape[0]
     tiles = ((width + TILE_SIZE - 1) // TILE_SIZE) * ((height + TILE_SIZE - 1) // TILE_SIZE)
-    counts = torch.zeros(C * tiles, dtype=torch.int64)
     cam = camera_ids.to(torch.int32).contiguous() if camera_ids is not None else None
-    total = kernel("bin_count", dtype)(M, N_dense, ptr(cam), ptr(means2d), ptr(radii), C, width, height, ptr(counts))
-    offsets = torch.zeros(C * tiles + 1, dtype=torch.int64)
-    torch.cumsum(counts, 0, out=offsets[1:])
-    tile_list = torch.empty(int(total), dtype=torch.int32)
-    kernel("bin_fill", dtype)(M, N_dense, ptr(cam), ptr(means2d), ptr(radii), ptr(depths), C, width, height,
-                              ptr(offsets), ptr(tile_list), n_threads())
+    order = torch.empty(max(M, 1), dtype=torch.int32)
+    pos = torch.empty(M + 1, dtype=torch.int64)
+    masks = torch.empty(max(M, 1), dtype=torch.int64)  # per-entry tile-hit bits (boxes of <= 64 tiles)
+    total = kernel("bin_count", dtype)(M, N_dense, ptr(cam), ptr(means2d), ptr(radii), ptr(conics), ptr(opacities),
+                                       ptr(depths), C, width, height, n_threads(), ptr(order), ptr(pos), ptr(masks))
+    offsets = torch.empty(C * tiles + 1, dtype=torch.int64)
+    tile_list = torch.empty(max(int(total), 1), dtype=torch.int32)
+    kernel("bin_fill", dtype)(M, N_dense, ptr(cam), ptr(means2d), ptr(radii), ptr(conics), ptr(opacities), C, width,
+                              height, n_threads(), ptr(order), ptr(pos), ptr(masks), ptr(offsets), ptr(tile_list))
+    tile_list = tile_list[: int(total)]
     return offsets, tile_list
 
 
@@ -202,7 +212,7 @@ class _Composite(torch.autograd.Function):
         rad = radii.to(torch.int32).reshape(-1, 2).contiguous()
         dep = _c(depths, dtype).reshape(-1)
         bgs = _c(backgrounds, dtype) if backgrounds is not None else None
-        offsets, tile_list = bin_tiles(m2d, rad, dep, camera_ids, C, N_dense, width, height)
+        offsets, tile_list = bin_tiles(m2d, rad, dep, camera_ids, C, N_dense, width, height, con, opa)
         out_colors = torch.empty(C, height, width, D, dtype=dtype)
         out_alphas = torch.empty(C, height, width, 1, dtype=dtype)
         trans = torch.empty(C, height, width, dtype=dtype)

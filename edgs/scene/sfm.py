@@ -41,10 +41,10 @@ class SfmConfig:
         max_num_features: SIFT features per image.
         domain_size_pooling: DSP-SIFT (better on low texture, ~3x slower extraction).
         peak_threshold: SIFT contrast threshold (lower -> more features on weak texture).
-        matcher: "auto" (exhaustive up to `exhaustive_max_images`, else sequential),
-            "exhaustive" or "sequential" (for ordered frames, e.g. a video).
+        matcher: "auto" (exhaustive for photos; for video frames exhaustive up to
+            `exhaustive_max_images` frames, sequential above), "exhaustive" or "sequential".
         sequential_overlap: neighbours matched per frame by the sequential matcher.
-        exhaustive_max_images: "auto" switches to sequential above this many images.
+        exhaustive_max_images: "auto" matches more video frames than this sequentially.
         camera_model: COLMAP model fitted during mapping (SIMPLE_RADIAL, OPENCV, PINHOLE...).
         camera_params: known intrinsics in that model's COLMAP order, comma separated
             (e.g. "fx,fy,cx,cy" for PINHOLE); empty: estimated from the images.
@@ -65,7 +65,7 @@ class SfmConfig:
     peak_threshold: float = 0.0066667
     matcher: str = "auto"
     sequential_overlap: int = 10
-    exhaustive_max_images: int = 120
+    exhaustive_max_images: int = 40
     camera_model: str = "SIMPLE_RADIAL"
     camera_params: str = ""
     refine_principal_point: bool = False
@@ -102,10 +102,13 @@ class SfmReport:
             f"  time              : {self.seconds:.1f} s",
         ]
         if self.video:
-            lines.insert(1, f"  video frames      : {self.video['selected']} picked from {self.video['num_frames']}")
+            lines.insert(1, f"  video frames      : {self.video['selected']} sharpest picked from {self.video['num_frames']}")
+        if self.mode == "known_poses":
+            lines[1] = f"  posed images      : {self.num_images} (poses and intrinsics held fixed)"
         if self.unregistered:
             shown = ", ".join(self.unregistered[:8]) + (" ..." if len(self.unregistered) > 8 else "")
-            lines.append(f"  not registered    : {shown}")
+            label = "no points seen    " if self.mode == "known_poses" else "not registered    "
+            lines.append(f"  {label}: {shown}")
         return "\n".join(lines)
 
     def write(self, path: Path) -> None:
@@ -198,9 +201,9 @@ def _choose_matcher(config: SfmConfig, n_images: int, ordered: bool) -> str:
         return config.matcher
     if config.matcher != "auto":
         raise SceneError(f"unknown matcher '{config.matcher}' (auto, exhaustive, sequential)")
-    if ordered and n_images > 30:
-        return "sequential"
-    return "exhaustive" if n_images <= config.exhaustive_max_images else "sequential"
+    # unordered photos need every pair (COLMAP's vocabulary-tree matcher needs a tree file);
+    # frames of one video only overlap their neighbours
+    return "sequential" if ordered and n_images > config.exhaustive_max_images else "exhaustive"
 
 
 def _quiet_pycolmap() -> None:

@@ -8,7 +8,9 @@ from pathlib import Path
 from edgs.errors import EdgsError
 
 # The demo: small enough for <= 5 minutes on 2 slow CPU cores (measured in docs/results.md).
-DEMO = {"n_views": 24, "width": 128, "height": 96, "seed": 0, "steps": 600}
+DEMO = {"n_views": 24, "width": 128, "height": 96, "seed": 0, "steps": 800}
+# EDGS init budget of the demo (the paper: up to 180 references x 20k samples)
+DEMO_INIT = {"num_references": 8, "samples_per_reference": 3000}
 
 
 def _steps_list(text: str) -> list[int]:
@@ -30,6 +32,8 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default=None, help="auto | cpu | cuda[:i]")
     p.add_argument("--scale-schedule", action="store_true", default=None,
                    help="scale the authors' 30k-step thresholds (8k cap, 15k prune/decay, LR decay) to --steps")
+    p.add_argument("--background", default=None,
+                   help="auto (scene's for blender data, else black) | scene | black | white | r,g,b")
     p.add_argument("--random-background", action="store_true", default=None)
     p.add_argument("--checkpoint-every", type=int, default=None)
     p.add_argument("--lpips-weights", default=None,
@@ -81,7 +85,7 @@ def config_from_args(args, base=None):
         top["scene_format"] = args.format
     for flag, key in (("steps", "steps"), ("data_factor", "data_factor"), ("seed", "seed"), ("device", "device"),
                       ("scale_schedule", "scale_schedule"), ("random_background", "random_background"),
-                      ("checkpoint_every", "checkpoint_every")):
+                      ("checkpoint_every", "checkpoint_every"), ("background", "background")):
         if getattr(args, flag, None) is not None:
             top[key] = getattr(args, flag)
     if getattr(args, "init", None):
@@ -164,7 +168,7 @@ def demo_config(out: Path, scene_dir: Path, init: str, steps: int, seed: int):
     return merge(TrainConfig(), {
         "scene": str(scene_dir), "out": str(out / "run"), "steps": steps, "seed": seed,
         "scale_schedule": True, "checkpoint_every": 0,
-        "init": {"method": init},
+        "init": {"method": init, "edgs": dict(DEMO_INIT) if init == "edgs" else {}},
         "eval": {"steps": [], "every": max(1, steps // 6), "convergence_views": 2},
     }, "demo")
 

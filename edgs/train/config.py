@@ -137,12 +137,12 @@ class InitSpec:
 class EvalConfig:
     """3DGS protocol: test renders saved as 8-bit PNG and scored from those files.
 
-    During training a cheap evaluation runs at `steps` (plus the last step) on at most
+    During training a cheap evaluation runs at `steps`, every `every` steps and at the last step on at most
     `convergence_views` test views, rendered in memory (not via PNG), for convergence.csv.
     """
 
     steps: list[int] = field(default_factory=lambda: [7_000, 30_000])
-    every: int = 0
+    every: int = -1  # also every N steps; -1: steps // 20 (a convergence curve of ~20 points), 0: off
     convergence_views: int = 4
     lpips_weights: str = ""
     lpips_input_range: str = "zero_one"  # the 3DGS protocol feeds [0,1] images to LPIPS
@@ -162,6 +162,7 @@ class TrainConfig:
     device: str = "auto"
     sh_degree: int = 3
     sh_degree_interval: int = 1_000
+    background: str = "auto"  # auto | scene | black | white | "r,g,b"; auto: scene's for blender, else black
     random_background: bool = False
     scale_schedule: bool = False  # scale every step threshold by steps / 30000
     checkpoint_every: int = 1_000

@@ -173,6 +173,29 @@ def initial_gaussians(config: TrainConfig, scene, world_scene, progress: bool = 
     raise EdgsError(f"unknown init '{method}' (choose edgs, sfm, random or ply:PATH)")
 
 
+def resolve_background(spec: str, scene) -> np.ndarray:
+    """(3,) float32 RGB the renders are composited onto (training and evaluation).
+
+    "auto": the scene's background for NeRF-synthetic data (its RGBA images were composited onto
+    it), black otherwise (as 3DGS/EDGS train real scenes); "scene", "black", "white" or "r,g,b".
+    """
+    spec = (spec or "auto").strip().lower()
+    if spec == "auto":
+        spec = "scene" if scene.format == "blender" else "black"
+    named = {"black": (0.0, 0.0, 0.0), "white": (1.0, 1.0, 1.0)}
+    if spec == "scene":
+        return np.asarray(scene.background, dtype=np.float32).reshape(3)
+    if spec in named:
+        return np.asarray(named[spec], dtype=np.float32)
+    try:
+        rgb = np.asarray([float(v) for v in spec.split(",")], dtype=np.float32)
+    except ValueError:
+        rgb = np.zeros(0)
+    if rgb.shape != (3,) or not np.all((rgb >= 0) & (rgb <= 1)):
+        raise EdgsError(f"background '{spec}': expected auto, scene, black, white or r,g,b in [0, 1]")
+    return rgb
+
+
 def pad_sh(gaussians: Gaussians, sh_degree: int) -> Gaussians:
     """Zero-pad (or cut) shN to the coefficients of `sh_degree`."""
     k = num_sh_bases(sh_degree) - 1
@@ -225,7 +248,8 @@ class Trainer:
                 raise EdgsError(f"{self.scene.root}: scene has no training views")
             self.extent = float(self.scene.extent)
             self.train_images = [self._image_tensor(i) for i in self.scene.train_ids]
-        self.background = torch.as_tensor(np.asarray(self.scene.background, dtype=np.float32), device=self.device)
+        self.background_rgb = resolve_background(cfg.background, self.scene)
+        self.background = torch.as_tensor(self.background_rgb, device=self.device)
         self.strategy = build_strategy(cfg)
         checkpoint = latest_checkpoint(self.out / "checkpoints") if resume else None
         if resume and checkpoint is None:
@@ -339,8 +363,9 @@ class Trainer:
     def eval_steps(self) -> set[int]:
         cfg = self.config
         steps = {cfg.scaled_step(s) for s in cfg.eval.steps if 0 < cfg.scaled_step(s) <= cfg.steps}
-        if cfg.eval.every > 0:
-            steps |= set(range(cfg.eval.every, cfg.steps + 1, cfg.eval.every))
+        every = cfg.eval.every if cfg.eval.every >= 0 else max(1, cfg.steps // 20)
+        if every > 0:
+            steps |= set(range(every, cfg.steps + 1, every))
         steps.add(cfg.steps)
         return steps
 
@@ -362,12 +387,16 @@ class Trainer:
             return {"psnr": None, "ssim": None}
         psnrs, ssims = [], []
         for i in ids:
-            render8 = metrics.quantize(render_image(self.params, self.scene.cameras[i], self.config.sh_degree,
-                                                    self.scene.background))
+            render8 = metrics.quantize(render_image(self.params, self.scene.cameras[i], self.active_sh_degree(),
+                                                    self.background_rgb))
             gt8 = metrics.quantize(torch.from_numpy(self.scene.image(i)))
             psnrs.append(metrics.psnr(render8, gt8))
             ssims.append(metrics.ssim(render8, gt8))
         return {"psnr": float(np.mean(psnrs)), "ssim": float(np.mean(ssims))}
+
+    def active_sh_degree(self) -> int:
+        """SH degree the model is trained with at the current step (used for evaluation, as 3DGS does)."""
+        return schedules.sh_degree_at(max(0, self.step - 1), self.config.sh_degree, self.config.sh_degree_interval)
 
     def _record(self, step: int) -> dict:
         with self.timer("eval"):
@@ -517,6 +546,15 @@ class Trainer:
     def gaussians(self) -> Gaussians:
         return params_to_gaussians(self.params)
 
+    def export_gaussians(self) -> Gaussians:
+        """The trained Gaussians (CPU) with the SH bands above the active degree zeroed, so that any
+        viewer (which renders all bands of the .ply) shows exactly the evaluated model."""
+        g = self.gaussians().to("cpu")
+        keep = num_sh_bases(self.active_sh_degree()) - 1
+        shN = g.shN.clone()
+        shN[:, keep:] = 0
+        return dataclasses.replace(g, shN=shN)
+
     def finish(self) -> dict:
         """Export the .ply (world frame), run the protocol evaluation, write metrics.json and the plot."""
         from edgs.eval.lpips import build_lpips
@@ -526,13 +564,13 @@ class Trainer:
 
         cfg = self.config
         with self.timer("export"):
-            world = self.world_scene.normalization.invert_gaussians(self.gaussians().to("cpu"))
+            world = self.world_scene.normalization.invert_gaussians(self.export_gaussians())
             write_ply(self.out / "point_cloud.ply", world)
         with self.timer("eval"):
             lpips, reason = build_lpips(cfg.eval.lpips_weights, cfg.eval.lpips_input_range, self.device)
             cams = self.scene.test_cameras
             images = [self.scene.image(i) for i in self.scene.test_ids]
-            result = evaluate_views(self.params, cams, images, cfg.sh_degree, self.scene.background,
+            result = evaluate_views(self.params, cams, images, self.active_sh_degree(), self.background_rgb,
                                     self.out if cfg.eval.save_renders else None, lpips, reason)
         plot_psnr_over_time({f"{cfg.init.method} / {cfg.strategy.name}": self.out / "convergence.csv"},
                             self.out / "psnr_over_time.png", title=Path(cfg.scene).name or "")
@@ -542,6 +580,7 @@ class Trainer:
             "num_gaussians": len(self.params["means"]),
             "initial_gaussians": self.initial_count,
             "steps": self.step,
+            "sh_degree": self.active_sh_degree(),
             "init": cfg.init.method,
             "strategy": cfg.strategy.name,
             "device": str(self.device),

@@ -24,8 +24,8 @@ constexpr int MAX_CHANNELS = 64;
 // Clamped at -80 so that results (and their products with opacities >= 1/255) stay normal
 // numbers: denormals would cost ~100 cycles per operation.
 inline float exp_vec(float x) {
-    x = std::max(x, -80.0f);
-    float n = std::floor(x * 1.44269504088896341f + 0.5f);
+    x = x > -80.0f ? x : -80.0f;
+    float n = (x * 1.44269504088896341f + 12582912.0f) - 12582912.0f;  // round to nearest (no -ffast-math)
     float r = x - n * 0.693359375f;
     r = r + n * 2.12194440e-4f;
     float p = 1.9875691500e-4f;
@@ -238,6 +238,38 @@ void project_bwd(int N, int C, const T* means, const T* quats, const T* scales, 
     }
 }
 
+// Level of sigma below which alpha = o exp(-sigma) >= 1/255, with a safety margin.
+template <typename T> inline double sigma_limit(T op) {
+    double t = std::log(255.0 * (double)op);
+    return t + 0.01 + 1e-3 * std::fabs(t);
+}
+
+// Does the ellipse {sigma <= limit} of entry e contain a pixel centre of tile (tx, ty)?
+// Minimum of the convex quadratic sigma over the rectangle of the tile's pixel centres:
+// 0 if the mean is inside, else the minimum over the four edges. Conservative (limit has a margin).
+template <typename T>
+inline bool ellipse_hits_tile(const T* means2d, const T* conics, double limit, int64_t e, int tx, int ty, int width,
+                              int height) {
+    const double mx = means2d[2 * e], my = means2d[2 * e + 1];
+    const double a = conics[3 * e], b = conics[3 * e + 1], c = conics[3 * e + 2];
+    if (!(a > 0) || !(c > 0)) return true;
+    const double x0 = tx * TILE + 0.5 - mx, x1 = std::min(tx * TILE + TILE, width) - 0.5 - mx;
+    const double y0 = ty * TILE + 0.5 - my, y1 = std::min(ty * TILE + TILE, height) - 0.5 - my;
+    if (x0 <= 0 && 0 <= x1 && y0 <= 0 && 0 <= y1) return true;
+    auto sig = [&](double u, double v) { return 0.5 * (a * u * u + c * v * v) + b * u * v; };
+    double best = 1e300;
+    const double bc = b / c, ba = b / a;
+    for (double u : {x0, x1}) {  // vertical edges: minimise over v
+        const double v = std::min(std::max(-bc * u, y0), y1);
+        best = std::min(best, sig(u, v));
+    }
+    for (double v : {y0, y1}) {  // horizontal edges: minimise over u
+        const double u = std::min(std::max(-ba * v, x0), x1);
+        best = std::min(best, sig(u, v));
+    }
+    return best <= limit;
+}
+
 // ------------------------------------------------------------------------------------------
 // tile binning: entries (camera, Gaussian) with radii > 0, per-tile lists in depth order
 // ------------------------------------------------------------------------------------------
@@ -263,50 +295,94 @@ inline int entry_camera(const int32_t* camera_ids, int64_t e, int64_t n_dense) {
     return camera_ids ? camera_ids[e] : (int)(e / n_dense);
 }
 
+// Pass 1: visible entries sorted by (camera, depth, index) into order[0..n_vis), per-entry counts of
+// the tiles their ellipse reaches, exclusive prefix sums in pos[0..M]. Returns the number of
+// intersections. Parallel over entries (each writes its own slot).
 template <typename T>
 int64_t bin_count(int64_t M, int64_t n_dense, const int32_t* camera_ids, const T* means2d, const int32_t* radii,
-                  int C, int width, int height, int64_t* tile_counts) {
+                  const T* conics, const T* opacities, const T* depths, int C, int width, int height, int nthreads,
+                  int32_t* order, int64_t* pos, uint64_t* hit_masks) {
     TileGrid grid{width, height, (width + TILE - 1) / TILE, (height + TILE - 1) / TILE};
-    int64_t total = 0;
-    std::memset(tile_counts, 0, sizeof(int64_t) * C * grid.per_camera());
+    // sort by (camera, depth, index): a strict total order, so the result is unique
+    struct Key {
+        int32_t camera;
+        T depth;
+        int32_t entry;
+        bool operator<(const Key& o) const {
+            if (camera != o.camera) return camera < o.camera;
+            if (depth != o.depth) return depth < o.depth;
+            return entry < o.entry;
+        }
+    };
+    std::vector<Key> keyed;
+    keyed.reserve(M);
     for (int64_t e = 0; e < M; ++e) {
         int x0, x1, y0, y1;
         if (!tile_rect(grid, means2d, radii, e, x0, x1, y0, y1)) continue;
-        int64_t base = entry_camera(camera_ids, e, n_dense) * grid.per_camera();
-        for (int ty = y0; ty < y1; ++ty)
-            for (int tx = x0; tx < x1; ++tx) tile_counts[base + (int64_t)ty * grid.tiles_x + tx] += 1;
-        total += (int64_t)(x1 - x0) * (y1 - y0);
+        keyed.push_back(Key{entry_camera(camera_ids, e, n_dense), depths[e], (int32_t)e});
     }
-    return total;
+    std::sort(keyed.begin(), keyed.end());
+    const int64_t n_vis = (int64_t)keyed.size();
+    for (int64_t i = 0; i < n_vis; ++i) order[i] = keyed[i].entry;
+#pragma omp parallel for schedule(static, 1024) num_threads(nthreads)
+    for (int64_t i = 0; i < n_vis; ++i) {
+        const int32_t e = order[i];
+        int x0, x1, y0, y1;
+        tile_rect(grid, means2d, radii, e, x0, x1, y0, y1);
+        const double limit = sigma_limit(opacities[e]);
+        int64_t n = 0;
+        uint64_t mask = 0;
+        int bit = 0;
+        for (int ty = y0; ty < y1; ++ty)
+            for (int tx = x0; tx < x1; ++tx, ++bit) {
+                const bool hit = ellipse_hits_tile(means2d, conics, limit, e, tx, ty, width, height);
+                n += hit;
+                if (hit && bit < 64) mask |= (uint64_t)1 << bit;
+            }
+        hit_masks[i] = mask;  // only used when the box has <= 64 tiles
+        pos[i + 1] = n;
+    }
+    pos[0] = 0;
+    for (int64_t i = 0; i < n_vis; ++i) pos[i + 1] += pos[i];
+    for (int64_t i = n_vis; i < M; ++i) pos[i + 1] = pos[n_vis];
+    return pos[n_vis];
 }
 
-// tile_offsets: [C * tiles + 1] exclusive prefix sums of bin_count's counts.
+// Pass 2: (tile, entry) pairs in depth order, then a stable counting sort by tile.
+// tile_offsets: [C * tiles + 1]; tile_list: [total] entries, depth-ordered within each tile.
 template <typename T>
 void bin_fill(int64_t M, int64_t n_dense, const int32_t* camera_ids, const T* means2d, const int32_t* radii,
-              const T* depths, int C, int width, int height, const int64_t* tile_offsets, int32_t* tile_list,
-              int nthreads) {
+              const T* conics, const T* opacities, int C, int width, int height, int nthreads, const int32_t* order,
+              const int64_t* pos, const uint64_t* hit_masks, int64_t* tile_offsets, int32_t* tile_list) {
     TileGrid grid{width, height, (width + TILE - 1) / TILE, (height + TILE - 1) / TILE};
-    std::vector<std::vector<int32_t>> per_cam(C);
-    for (int64_t e = 0; e < M; ++e) {
+    const int64_t total = pos[M];  // order[i] is meaningful only where pos[i + 1] > pos[i]
+    std::vector<int32_t> pair_tile(total);
+#pragma omp parallel for schedule(static, 1024) num_threads(nthreads)
+    for (int64_t i = 0; i < M; ++i) {
+        if (pos[i + 1] == pos[i]) continue;
+        const int32_t e = order[i];
         int x0, x1, y0, y1;
-        if (tile_rect(grid, means2d, radii, e, x0, x1, y0, y1)) per_cam[entry_camera(camera_ids, e, n_dense)].push_back((int32_t)e);
+        tile_rect(grid, means2d, radii, e, x0, x1, y0, y1);
+        const double limit = sigma_limit(opacities[e]);
+        const int64_t base = entry_camera(camera_ids, e, n_dense) * grid.per_camera();
+        int64_t k = pos[i];
+        const bool use_mask = (int64_t)(x1 - x0) * (y1 - y0) <= 64;
+        int bit = 0;
+        for (int ty = y0; ty < y1; ++ty)
+            for (int tx = x0; tx < x1; ++tx, ++bit)
+                if (use_mask ? ((hit_masks[i] >> bit) & 1) != 0
+                             : ellipse_hits_tile(means2d, conics, limit, e, tx, ty, width, height))
+                    pair_tile[k++] = (int32_t)(base + (int64_t)ty * grid.tiles_x + tx);
     }
-#pragma omp parallel for schedule(dynamic, 1) num_threads(std::min(nthreads, std::max(C, 1)))
-    for (int c = 0; c < C; ++c) {
-        std::vector<int32_t>& v = per_cam[c];
-        std::sort(v.begin(), v.end(), [depths](int32_t a, int32_t b) {
-            return depths[a] < depths[b] || (depths[a] == depths[b] && a < b);
-        });
-    }
-    std::vector<int64_t> cursor(tile_offsets, tile_offsets + C * grid.per_camera());
-    for (int c = 0; c < C; ++c) {
-        int64_t base = (int64_t)c * grid.per_camera();
-        for (int32_t e : per_cam[c]) {
-            int x0, x1, y0, y1;
-            tile_rect(grid, means2d, radii, e, x0, x1, y0, y1);
-            for (int ty = y0; ty < y1; ++ty)
-                for (int tx = x0; tx < x1; ++tx) tile_list[cursor[base + (int64_t)ty * grid.tiles_x + tx]++] = e;
-        }
+    const int64_t n_tiles = (int64_t)C * grid.per_camera();
+    std::memset(tile_offsets, 0, sizeof(int64_t) * (n_tiles + 1));
+    for (int64_t k = 0; k < total; ++k) tile_offsets[pair_tile[k] + 1] += 1;
+    for (int64_t t = 0; t < n_tiles; ++t) tile_offsets[t + 1] += tile_offsets[t];
+    std::vector<int64_t> cursor(tile_offsets, tile_offsets + n_tiles);
+    for (int64_t i = 0; i < M; ++i) {
+        if (pos[i + 1] == pos[i]) continue;
+        const int32_t e = order[i];
+        for (int64_t k = pos[i]; k < pos[i + 1]; ++k) tile_list[cursor[pair_tile[k]]++] = e;
     }
 }
 
@@ -338,12 +414,6 @@ inline bool pixel_box(const RasterArgs<T>& a, int32_t e, int tx0, int tx1, int t
     return bx1 > bx0 && by1 > by0;
 }
 
-// Level of sigma below which alpha = o exp(-sigma) >= 1/255, with a safety margin.
-template <typename T> inline double sigma_limit(T op) {
-    double t = std::log(255.0 * (double)op);
-    return t + 0.01 + 1e-3 * std::fabs(t);
-}
-
 // Pixels [x0, x1) of row dy (= mean_y - pixel centre y) where sigma <= limit, clipped to [bx0, bx1):
 // the exact ellipse span of the quadratic plus one pixel each side (a superset, so per-pixel tests decide).
 template <typename T>
@@ -365,21 +435,43 @@ inline bool row_span(T mx, T ca, T cb, T cc, double limit, T dy, int bx0, int bx
     return x1 > x0;
 }
 
+// Tile geometry shared by the forward and backward kernels.
+struct TileBox {
+    int c, tx0, ty0, tx1, ty1;
+};
+
+inline TileBox tile_box(int width, int height, int64_t tile) {
+    const int tiles_x = (width + TILE - 1) / TILE, tiles_y = (height + TILE - 1) / TILE;
+    const int64_t per_cam = (int64_t)tiles_x * tiles_y;
+    TileBox b;
+    b.c = (int)(tile / per_cam);
+    const int t = (int)(tile % per_cam);
+    b.tx0 = (t % tiles_x) * TILE;
+    b.ty0 = (t / tiles_x) * TILE;
+    b.tx1 = std::min(b.tx0 + TILE, width);
+    b.ty1 = std::min(b.ty0 + TILE, height);
+    return b;
+}
+
+// Forward, one tile: entries front to back; each row of an entry's footprint is processed as
+// 16 masked lanes (a fixed trip count that vectorises fully), pixels outside [xa, xb) masked.
 template <typename T, int DT>
 void raster_fwd_tile(const RasterArgs<T>& a, int64_t tile, T* out_colors, T* out_alphas, T* out_trans,
                      int32_t* out_last) {
     const int D = DT > 0 ? DT : a.D;
-    const int tiles_x = (a.width + TILE - 1) / TILE, tiles_y = (a.height + TILE - 1) / TILE;
-    const int64_t per_cam = (int64_t)tiles_x * tiles_y;
-    const int c = (int)(tile / per_cam);
-    const int t = (int)(tile % per_cam);
-    const int tx0 = (t % tiles_x) * TILE, ty0 = (t / tiles_x) * TILE;
-    const int tx1 = std::min(tx0 + TILE, a.width), ty1 = std::min(ty0 + TILE, a.height);
+    const TileBox tb = tile_box(a.width, a.height, tile);
+    const int tx0 = tb.tx0, ty0 = tb.ty0, tx1 = tb.tx1, ty1 = tb.ty1;
     const int npix = (tx1 - tx0) * (ty1 - ty0);
     alignas(64) T trans[TILE_PIX];
     alignas(64) T acc[(DT > 0 ? DT : MAX_CHANNELS) * TILE_PIX];
     alignas(64) int32_t last[TILE_PIX];
-    alignas(64) int32_t done[TILE_PIX];
+    alignas(64) T done[TILE_PIX];  // 0 or 1 (float masks: bool temporaries stop gcc vectorising)
+    alignas(64) T lane_x[TILE];
+    alignas(64) T lane_j[TILE];
+    for (int j = 0; j < TILE; ++j) {
+        lane_x[j] = (T)(tx0 + j) + (T)0.5;
+        lane_j[j] = (T)j;
+    }
     for (int p = 0; p < TILE_PIX; ++p) {
         trans[p] = 1;
         last[p] = 0;
@@ -400,37 +492,64 @@ void raster_fwd_tile(const RasterArgs<T>& a, int64_t tile, T* out_colors, T* out
         for (int d = 0; d < D; ++d) col[d] = a.colors[(int64_t)e * D + d];
         const int32_t k1 = (int32_t)(i - start + 1);
         const double limit = sigma_limit(op);
-        int newly_done = 0;
+        alignas(64) T fin_lanes[TILE];  // per-lane count of pixels finished by this entry
+        alignas(64) T qa[TILE], qb[TILE];  // sigma = qa + dy qb + 0.5 c dy^2 along a row
+        int rows_y[TILE];
+        T rows_lo[TILE], rows_hi[TILE];
+        int nrows = 0;
         for (int py = by0; py < by1; ++py) {
             const T dy = my - ((T)py + (T)0.5);
-            const int row = (py - ty0) * TILE - tx0;
             int xa, xb;
             if (!row_span(mx, ca, cb, cc, limit, dy, bx0, bx1, xa, xb)) continue;
-#pragma omp simd reduction(+ : newly_done)
-            for (int px = xa; px < xb; ++px) {
-                const int p = row + px;
-                const T dx = mx - ((T)px + (T)0.5);
-                const T sigma = (T)0.5 * (ca * dx * dx + cc * dy * dy) + cb * dx * dy;
-                const T alpha = std::min(alpha_max, op * exp_vec(-sigma));
-                const bool ok = (done[p] == 0) & (sigma >= 0) & (alpha >= alpha_min);
-                const T next = trans[p] * (1 - alpha);
-                const bool fin = ok & (next <= t_min);
-                const bool use = ok & !fin;
-                const T w = use ? alpha * trans[p] : (T)0;
-                for (int d = 0; d < D; ++d) acc[d * TILE_PIX + p] += w * col[d];
-                trans[p] = use ? next : trans[p];
-                last[p] = use ? k1 : last[p];
-                done[p] = fin ? 1 : done[p];
-                newly_done += fin ? 1 : 0;
+            rows_y[nrows] = py - ty0;
+            rows_lo[nrows] = (T)(xa - tx0);
+            rows_hi[nrows] = (T)(xb - tx0);
+            ++nrows;
+        }
+        if (nrows == 0) continue;
+        for (int j = 0; j < TILE; ++j) {
+            const T dx = mx - lane_x[j];
+            qa[j] = (T)0.5 * ca * dx * dx;
+            qb[j] = cb * dx;
+            fin_lanes[j] = 0;
+        }
+        for (int r = 0; r < nrows; ++r) {
+            const int ry = rows_y[r];
+            const T dy = my - ((T)(ty0 + ry) + (T)0.5);
+            const T lo = rows_lo[r], hi = rows_hi[r];
+            T* tr = trans + ry * TILE;
+            T* dn = done + ry * TILE;
+            int32_t* ls = last + ry * TILE;
+            T* ac = acc + ry * TILE;
+            const T cdy = (T)0.5 * cc * dy * dy;
+#pragma omp simd
+            for (int j = 0; j < TILE; ++j) {
+                const T sigma = qa[j] + dy * qb[j] + cdy;
+                const T vis = op * exp_vec(-sigma);
+                const T alpha = vis < alpha_max ? vis : alpha_max;
+                const T m_ok = (lane_j[j] >= lo ? (T)1 : (T)0) * (lane_j[j] < hi ? (T)1 : (T)0) * ((T)1 - dn[j]) *
+                               (sigma >= 0 ? (T)1 : (T)0) * (alpha >= alpha_min ? (T)1 : (T)0);
+                const T t = tr[j];
+                const T next = t * (1 - alpha);
+                const T m_fin = m_ok * (next <= t_min ? (T)1 : (T)0);
+                const T m_use = m_ok - m_fin;
+                const T w = m_use * alpha * t;
+                for (int d = 0; d < D; ++d) ac[d * TILE_PIX + j] += w * col[d];
+                tr[j] = m_use > 0 ? next : t;
+                ls[j] = m_use > 0 ? k1 : ls[j];
+                dn[j] += m_fin;
+                fin_lanes[j] += m_fin;
             }
         }
-        n_done += newly_done;
+        T newly_done = 0;
+        for (int j = 0; j < TILE; ++j) newly_done += fin_lanes[j];
+        n_done += (int)newly_done;
     }
-    const T* bg = a.backgrounds ? a.backgrounds + (int64_t)c * D : nullptr;
+    const T* bg = a.backgrounds ? a.backgrounds + (int64_t)tb.c * D : nullptr;
     for (int py = ty0; py < ty1; ++py) {
         for (int px = tx0; px < tx1; ++px) {
             const int p = (py - ty0) * TILE + (px - tx0);
-            const int64_t pix = ((int64_t)c * a.height + py) * a.width + px;
+            const int64_t pix = ((int64_t)tb.c * a.height + py) * a.width + px;
             for (int d = 0; d < D; ++d) out_colors[pix * D + d] = acc[d * TILE_PIX + p] + (bg ? trans[p] * bg[d] : (T)0);
             out_alphas[pix] = 1 - trans[p];
             out_trans[pix] = trans[p];
@@ -439,24 +558,29 @@ void raster_fwd_tile(const RasterArgs<T>& a, int64_t tile, T* out_colors, T* out
     }
 }
 
+// Backward, one tile: entries back to front from the last contributor, transmittance recovered
+// by division, colour behind each pixel accumulated; gradients summed per lane then per entry.
 template <typename T, int DT>
 void raster_bwd_tile(const RasterArgs<T>& a, int64_t tile, const T* v_colors, const T* v_alphas, const T* trans_final,
                      const int32_t* lasts, int stride, bool absgrad, T* isect_grads) {
     const int D = DT > 0 ? DT : a.D;
-    const int tiles_x = (a.width + TILE - 1) / TILE, tiles_y = (a.height + TILE - 1) / TILE;
-    const int64_t per_cam = (int64_t)tiles_x * tiles_y;
-    const int c = (int)(tile / per_cam);
-    const int t = (int)(tile % per_cam);
-    const int tx0 = (t % tiles_x) * TILE, ty0 = (t / tiles_x) * TILE;
-    const int tx1 = std::min(tx0 + TILE, a.width), ty1 = std::min(ty0 + TILE, a.height);
+    constexpr int DM = DT > 0 ? DT : MAX_CHANNELS;
+    const TileBox tb = tile_box(a.width, a.height, tile);
+    const int tx0 = tb.tx0, ty0 = tb.ty0, tx1 = tb.tx1, ty1 = tb.ty1;
     const int64_t start = a.tile_offsets[tile], end = a.tile_offsets[tile + 1];
     if (end == start) return;
-    alignas(64) T trans[TILE_PIX];     // transmittance behind the current entry
-    alignas(64) T tail[TILE_PIX];      // T_final * (dA - bg . dC)
+    alignas(64) T trans[TILE_PIX];  // transmittance behind the current entry
+    alignas(64) T tail[TILE_PIX];   // T_final * (dA - bg . dC)
     alignas(64) int32_t last[TILE_PIX];
-    alignas(64) T dC[(DT > 0 ? DT : MAX_CHANNELS) * TILE_PIX];
-    alignas(64) T behind[(DT > 0 ? DT : MAX_CHANNELS) * TILE_PIX];  // colour accumulated behind
-    const T* bg = a.backgrounds ? a.backgrounds + (int64_t)c * D : nullptr;
+    alignas(64) T dC[DM * TILE_PIX];
+    alignas(64) T behind[DM * TILE_PIX];  // colour accumulated behind
+    alignas(64) T lane_x[TILE];
+    alignas(64) T lane_j[TILE];
+    for (int j = 0; j < TILE; ++j) {
+        lane_x[j] = (T)(tx0 + j) + (T)0.5;
+        lane_j[j] = (T)j;
+    }
+    const T* bg = a.backgrounds ? a.backgrounds + (int64_t)tb.c * D : nullptr;
     int max_last = 0;
     for (int p = 0; p < TILE_PIX; ++p) {
         trans[p] = 1;
@@ -467,7 +591,7 @@ void raster_bwd_tile(const RasterArgs<T>& a, int64_t tile, const T* v_colors, co
     for (int py = ty0; py < ty1; ++py) {
         for (int px = tx0; px < tx1; ++px) {
             const int p = (py - ty0) * TILE + (px - tx0);
-            const int64_t pix = ((int64_t)c * a.height + py) * a.width + px;
+            const int64_t pix = ((int64_t)tb.c * a.height + py) * a.width + px;
             T bgdot = 0;
             for (int d = 0; d < D; ++d) {
                 dC[d * TILE_PIX + p] = v_colors[pix * D + d];
@@ -480,133 +604,105 @@ void raster_bwd_tile(const RasterArgs<T>& a, int64_t tile, const T* v_colors, co
         }
     }
     const T alpha_min = (T)ALPHA_MIN, alpha_max = (T)0.999;
+    alignas(64) T l_mx[TILE], l_my[TILE], l_a[TILE], l_b[TILE], l_c[TILE], l_o[TILE], l_ax[TILE], l_ay[TILE];
+    alignas(64) T l_col[DM * TILE];
     for (int64_t i = start + max_last - 1; i >= start; --i) {
         const int32_t e = a.tile_list[i];
         T* out = isect_grads + i * stride;
-        for (int s = 0; s < stride; ++s) out[s] = 0;
         int bx0, bx1, by0, by1;
         if (!pixel_box(a, e, tx0, tx1, ty0, ty1, bx0, bx1, by0, by1)) continue;
         const T mx = a.means2d[2 * e], my = a.means2d[2 * e + 1];
         const T ca = a.conics[3 * e], cb = a.conics[3 * e + 1], cc = a.conics[3 * e + 2];
         const T op = a.opacities[e];
-        T col[DT > 0 ? DT : MAX_CHANNELS];
+        T col[DM];
         for (int d = 0; d < D; ++d) col[d] = a.colors[(int64_t)e * D + d];
         const int32_t k = (int32_t)(i - start);
         const double limit = sigma_limit(op);
-        T g_mx = 0, g_my = 0, g_a = 0, g_b = 0, g_c = 0, g_o = 0, g_ax = 0, g_ay = 0;
-        T g_col[DT > 0 ? DT : MAX_CHANNELS];
-        for (int d = 0; d < D; ++d) g_col[d] = 0;
-        T gc0 = 0, gc1 = 0, gc2 = 0, gc3 = 0;
-        const T c0 = col[0], c1 = D > 1 ? col[1] : (T)0, c2 = D > 2 ? col[2] : (T)0, c3 = D > 3 ? col[3] : (T)0;
+        for (int j = 0; j < TILE; ++j) l_mx[j] = l_my[j] = l_a[j] = l_b[j] = l_c[j] = l_o[j] = l_ax[j] = l_ay[j] = 0;
+        for (int j = 0; j < D * TILE; ++j) l_col[j] = 0;
+        alignas(64) T qa[TILE], qb[TILE];
+        int rows_y[TILE];
+        T rows_lo[TILE], rows_hi[TILE];
+        int nrows = 0;
         for (int py = by0; py < by1; ++py) {
             const T dy = my - ((T)py + (T)0.5);
-            const int row = (py - ty0) * TILE - tx0;
             int xa, xb;
             if (!row_span(mx, ca, cb, cc, limit, dy, bx0, bx1, xa, xb)) continue;
-            if (DT >= 1 && DT <= 4) {
-                // branch-free, vectorised over the pixels of the row
-#pragma omp simd reduction(+ : g_mx, g_my, g_a, g_b, g_c, g_o, g_ax, g_ay, gc0, gc1, gc2, gc3)
-                for (int px = xa; px < xb; ++px) {
-                    const int p = row + px;
-                    const T dx = mx - ((T)px + (T)0.5);
-                    const T sigma = (T)0.5 * (ca * dx * dx + cc * dy * dy) + cb * dx * dy;
-                    const T ex = exp_vec(-sigma);
-                    const T vis = op * ex;
-                    const T alpha = std::min(alpha_max, vis);
-                    const bool ok = (k < last[p]) & (sigma >= 0) & (alpha >= alpha_min);
-                    const T ra = 1 / (1 - alpha);
-                    const T t_front = trans[p] * ra;
-                    const T w = ok ? alpha * t_front : (T)0;
-                    T v_alpha = tail[p] * ra;
-                    {
-                        const T dc = dC[p];
-                        gc0 += w * dc;
-                        v_alpha += (c0 * t_front - behind[p] * ra) * dc;
-                        behind[p] += c0 * w;
-                    }
-                    if (DT > 1) {
-                        const T dc = dC[TILE_PIX + p];
-                        gc1 += w * dc;
-                        v_alpha += (c1 * t_front - behind[TILE_PIX + p] * ra) * dc;
-                        behind[TILE_PIX + p] += c1 * w;
-                    }
-                    if (DT > 2) {
-                        const T dc = dC[2 * TILE_PIX + p];
-                        gc2 += w * dc;
-                        v_alpha += (c2 * t_front - behind[2 * TILE_PIX + p] * ra) * dc;
-                        behind[2 * TILE_PIX + p] += c2 * w;
-                    }
-                    if (DT > 3) {
-                        const T dc = dC[3 * TILE_PIX + p];
-                        gc3 += w * dc;
-                        v_alpha += (c3 * t_front - behind[3 * TILE_PIX + p] * ra) * dc;
-                        behind[3 * TILE_PIX + p] += c3 * w;
-                    }
-                    trans[p] = ok ? t_front : trans[p];
-                    const bool grad_ok = ok & (vis <= alpha_max);
-                    const T v_sigma = grad_ok ? -vis * v_alpha : (T)0;
-                    g_o += grad_ok ? ex * v_alpha : (T)0;
-                    g_a += (T)0.5 * v_sigma * dx * dx;
-                    g_b += v_sigma * dx * dy;
-                    g_c += (T)0.5 * v_sigma * dy * dy;
-                    const T gx = v_sigma * (ca * dx + cb * dy), gy = v_sigma * (cb * dx + cc * dy);
-                    g_mx += gx;
-                    g_my += gy;
-                    g_ax += std::abs(gx);
-                    g_ay += std::abs(gy);
-                }
-                continue;
-            }
-            for (int px = xa; px < xb; ++px) {
-                const int p = row + px;
-                if (k >= last[p]) continue;
-                const T dx = mx - ((T)px + (T)0.5);
-                const T sigma = (T)0.5 * (ca * dx * dx + cc * dy * dy) + cb * dx * dy;
+            rows_y[nrows] = py - ty0;
+            rows_lo[nrows] = (T)(xa - tx0);
+            rows_hi[nrows] = (T)(xb - tx0);
+            ++nrows;
+        }
+        const bool any = nrows > 0;
+        for (int j = 0; j < TILE; ++j) {
+            const T dx = mx - lane_x[j];
+            qa[j] = (T)0.5 * ca * dx * dx;
+            qb[j] = cb * dx;
+        }
+        for (int rr = 0; rr < nrows; ++rr) {
+            const int ry = rows_y[rr];
+            const T dy = my - ((T)(ty0 + ry) + (T)0.5);
+            const T lo = rows_lo[rr], hi = rows_hi[rr];
+            const int r = ry * TILE;
+            T* tr = trans + r;
+            const T* tl = tail + r;
+            const int32_t* ls = last + r;
+            const T cdy = (T)0.5 * cc * dy * dy, bdy = cb * dy;
+#pragma omp simd
+            for (int j = 0; j < TILE; ++j) {
+                const T dx = mx - lane_x[j];
+                const T sigma = qa[j] + dy * qb[j] + cdy;
                 const T ex = exp_vec(-sigma);
                 const T vis = op * ex;
-                const T alpha = std::min(alpha_max, vis);
-                if (!(sigma >= 0) || !(alpha >= alpha_min)) continue;
+                const T alpha = vis < alpha_max ? vis : alpha_max;
+                const T m_ok = (lane_j[j] >= lo ? (T)1 : (T)0) * (lane_j[j] < hi ? (T)1 : (T)0) *
+                               (k < ls[j] ? (T)1 : (T)0) * (sigma >= 0 ? (T)1 : (T)0) *
+                               (alpha >= alpha_min ? (T)1 : (T)0);
                 const T ra = 1 / (1 - alpha);
-                const T t_front = trans[p] * ra;
-                const T w = alpha * t_front;
-                T v_alpha = tail[p] * ra;
+                const T t_front = tr[j] * ra;
+                const T w = m_ok * alpha * t_front;
+                T v_alpha = tl[j] * ra;
                 for (int d = 0; d < D; ++d) {
-                    const T dc = dC[d * TILE_PIX + p];
-                    g_col[d] += w * dc;
-                    v_alpha += (col[d] * t_front - behind[d * TILE_PIX + p] * ra) * dc;
-                    behind[d * TILE_PIX + p] += col[d] * w;
+                    const T dc = dC[d * TILE_PIX + r + j];
+                    l_col[d * TILE + j] += w * dc;
+                    v_alpha += (col[d] * t_front - behind[d * TILE_PIX + r + j] * ra) * dc;
+                    behind[d * TILE_PIX + r + j] += col[d] * w;
                 }
-                trans[p] = t_front;
-                if (vis <= alpha_max) {
-                    const T v_sigma = -vis * v_alpha;
-                    g_o += ex * v_alpha;
-                    g_a += (T)0.5 * v_sigma * dx * dx;
-                    g_b += v_sigma * dx * dy;
-                    g_c += (T)0.5 * v_sigma * dy * dy;
-                    const T gx = v_sigma * (ca * dx + cb * dy), gy = v_sigma * (cb * dx + cc * dy);
-                    g_mx += gx;
-                    g_my += gy;
-                    g_ax += std::abs(gx);
-                    g_ay += std::abs(gy);
-                }
+                tr[j] = m_ok > 0 ? t_front : tr[j];
+                const T m_g = m_ok * (vis <= alpha_max ? (T)1 : (T)0);
+                const T v_sigma = -m_g * vis * v_alpha;
+                l_o[j] += m_g * ex * v_alpha;
+                l_a[j] += (T)0.5 * v_sigma * dx * dx;
+                l_b[j] += v_sigma * dx * dy;
+                l_c[j] += (T)0.5 * v_sigma * dy * dy;
+                const T gx = v_sigma * (ca * dx + bdy), gy = v_sigma * (cb * dx + cc * dy);
+                l_mx[j] += gx;
+                l_my[j] += gy;
+                l_ax[j] += std::abs(gx);
+                l_ay[j] += std::abs(gy);
             }
         }
-        if (DT >= 1 && DT <= 4) {
-            g_col[0] = gc0;
-            if (DT > 1) g_col[1] = gc1;
-            if (DT > 2) g_col[2] = gc2;
-            if (DT > 3) g_col[3] = gc3;
+        if (!any) continue;
+        T s[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+        for (int j = 0; j < TILE; ++j) {
+            s[0] += l_mx[j];
+            s[1] += l_my[j];
+            s[2] += l_a[j];
+            s[3] += l_b[j];
+            s[4] += l_c[j];
+            s[5] += l_o[j];
+            s[6] += l_ax[j];
+            s[7] += l_ay[j];
         }
-        out[0] = g_mx;
-        out[1] = g_my;
-        out[2] = g_a;
-        out[3] = g_b;
-        out[4] = g_c;
-        out[5] = g_o;
-        for (int d = 0; d < D; ++d) out[6 + d] = g_col[d];
+        for (int q = 0; q < 6; ++q) out[q] = s[q];
+        for (int d = 0; d < D; ++d) {
+            T sc = 0;
+            for (int j = 0; j < TILE; ++j) sc += l_col[d * TILE + j];
+            out[6 + d] = sc;
+        }
         if (absgrad) {
-            out[6 + D] = g_ax;
-            out[7 + D] = g_ay;
+            out[6 + D] = s[6];
+            out[7 + D] = s[7];
         }
     }
 }
@@ -698,15 +794,19 @@ void raster_bwd(const RasterArgs<T>& a, int nthreads, int64_t n_isect, const T* 
                              g_scales, g_opacities, g_sh);                                                          \
     }                                                                                                                \
     extern "C" int64_t edgs_bin_count_##SUF(int64_t M, int64_t n_dense, const int32_t* camera_ids,                  \
-                                            const T* means2d, const int32_t* radii, int C, int width, int height,   \
-                                            int64_t* tile_counts) {                                                 \
-        return edgs::bin_count<T>(M, n_dense, camera_ids, means2d, radii, C, width, height, tile_counts);           \
+                                            const T* means2d, const int32_t* radii, const T* conics,                \
+                                            const T* opacities, const T* depths, int C, int width, int height,      \
+                                            int nthreads, int32_t* order, int64_t* pos, uint64_t* masks) {          \
+        return edgs::bin_count<T>(M, n_dense, camera_ids, means2d, radii, conics, opacities, depths, C, width,     \
+                                  height, nthreads, order, pos, masks);                                             \
     }                                                                                                                \
     extern "C" void edgs_bin_fill_##SUF(int64_t M, int64_t n_dense, const int32_t* camera_ids, const T* means2d,    \
-                                        const int32_t* radii, const T* depths, int C, int width, int height,        \
-                                        const int64_t* tile_offsets, int32_t* tile_list, int nthreads) {            \
-        edgs::bin_fill<T>(M, n_dense, camera_ids, means2d, radii, depths, C, width, height, tile_offsets,          \
-                          tile_list, nthreads);                                                                     \
+                                        const int32_t* radii, const T* conics, const T* opacities, int C,           \
+                                        int width, int height, int nthreads, const int32_t* order,                  \
+                                        const int64_t* pos, const uint64_t* masks, int64_t* tile_offsets,          \
+                                        int32_t* tile_list) {                                                       \
+        edgs::bin_fill<T>(M, n_dense, camera_ids, means2d, radii, conics, opacities, C, width, height, nthreads,   \
+                          order, pos, masks, tile_offsets, tile_list);                                              \
     }                                                                                                                \
     extern "C" void edgs_raster_fwd_##SUF(int C, int D, int width, int height, const int64_t* tile_offsets,         \
                                           const int32_t* tile_list, const T* means2d, const T* conics,              \
