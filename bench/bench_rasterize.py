@@ -5,7 +5,8 @@ forward and forward+backward medians, the pure-torch reference at the smallest s
 the same run, D-SSIM forward+backward at 512x384, and a full training step
 (render + 0.8 L1 + 0.2 D-SSIM + backward + Adam). Peak RSS is reported at the end.
 
-    OMP_WAIT_POLICY=PASSIVE .venv/bin/python bench/bench_rasterize.py [--repeats 7] [--quick]
+    OMP_WAIT_POLICY=PASSIVE .venv/bin/python bench/bench_rasterize.py [--repeats 7] [--quick] [--threads 1]
+    OMP_WAIT_POLICY=PASSIVE .venv/bin/python bench/bench_rasterize.py --stages --threads 1
 """
 from __future__ import annotations
 
@@ -120,7 +121,7 @@ def bench_ssim(repeats):
 def bench_train_step(n, width, height, repeats):
     params, viewmats, Ks = random_scene(n, width, height)
     target = torch.rand(height, width, 3, generator=torch.Generator().manual_seed(2))
-    opt = torch.optim.Adam(list(params.values()), lr=1e-3)
+    opt = torch.optim.Adam(list(params.values()), lr=1e-3, fused=True)  # fused CPU Adam: ~8 ms vs ~37 ms here
 
     def step():
         opt.zero_grad(set_to_none=True)
@@ -135,18 +136,55 @@ def bench_train_step(n, width, height, repeats):
     return median_ms(step, repeats)
 
 
+def bench_stages(n, width, height, repeats):
+    """CPU-time medians (ms) of each stage of the cpu backend: projection+SH, binning, compositing
+    (forward includes binning), compositing backward, projection+SH backward."""
+    from edgs.render import cpu
+
+    params, viewmats, Ks = random_scene(n, width, height)
+    leaves = [params["means"].detach().requires_grad_(True), params["quats"].detach().requires_grad_(True),
+              torch.exp(params["log_scales"]).detach().requires_grad_(True),
+              torch.sigmoid(params["opacity_logits"]).detach().requires_grad_(True),
+              params["sh"].detach().requires_grad_(True)]
+    times: dict = {}
+
+    def timed(name, fn):
+        c0 = time.process_time()
+        out = fn()
+        times.setdefault(name, []).append(1e3 * (time.process_time() - c0))
+        return out
+
+    for _ in range(repeats + 1):
+        radii, m2d, dep, con, opac, col = timed("projection+SH forward", lambda: cpu.project(
+            *leaves[:4], leaves[4], viewmats, Ks, width, height, 0.3, 0.01, 1e10, 0.0, False, 3))
+        flat = [t.detach().reshape(-1, k).contiguous() for t, k in ((m2d, 2), (radii, 2), (con, 3))]
+        timed("binning", lambda: cpu.bin_tiles(flat[0], flat[1], dep.detach().reshape(-1).contiguous(), None, 1, n,
+                                               width, height, flat[2], opac.detach().reshape(-1).contiguous()))
+        c, a = timed("compositing forward (incl. binning)", lambda: cpu.composite(m2d, con, col, opac, dep, radii,
+                                                                                  width, height))
+        grads = timed("compositing backward", lambda: torch.autograd.grad(
+            [c, a], [m2d, con, col, opac], [torch.ones_like(c), torch.ones_like(a)], retain_graph=True))
+        timed("projection+SH backward", lambda: torch.autograd.grad([m2d, con, col, opac], leaves, list(grads)))
+    return {k: statistics.median(v[1:]) for k, v in times.items()}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--quick", action="store_true", help="skip the 500k size and the reference")
     ap.add_argument("--threads", type=int, default=0, help="torch/kernel threads (0 = torch default)")
+    ap.add_argument("--stages", action="store_true", help="only the per-stage CPU times at 100k, 512x384")
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, "
           f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY')}, load avg {os.getloadavg()}")
+    if args.stages:
+        for name, ms in bench_stages(100_000, 512, 384, args.repeats).items():
+            print(f"{name:40s} {ms:7.1f} CPU ms")
+        return
     sizes = [(20_000, 256, 256), (100_000, 512, 384)] + ([] if args.quick else [(500_000, 1024, 768)])
-    print("| Gaussians | image | visible | tile intersections | forward ms (CPU ms) | forward+backward ms (CPU ms) |")
+    print("| Gaussians | image | visible | tile intersections (radii boxes) | forward ms (CPU ms) | forward+backward ms (CPU ms) |")
     print("|---|---|---|---|---|---|")
     for n, w, h in sizes:
         vis, isect = intersections(n, w, h)

@@ -161,3 +161,19 @@ def test_forward_facing_paths_stay_in_front_of_the_scene(make):
         assert z[0] > 0
     xs = [c.center[0] for c in path]
     assert max(xs) - min(xs) > 0.8  # it does move across the captured range
+
+
+@pytest.mark.parametrize("spec, expected", [("white", 255), ("black", 0), ("0.5,0.5,0.5", 128), ("auto", 0)])
+def test_render_uses_the_runs_background(tmp_path, spec, expected):
+    import imageio.v2 as imageio
+
+    from edgs.app.render_video import render_run
+
+    cams = ring_cameras(4)
+    run = tmp_path / "run"
+    run.mkdir()
+    write_run(run, splats_at([[0.3, -0.2, 0.1]], [[1.0, 0.0, 0.0]], scale=0.05), cams)
+    (run / "config.json").write_text(json.dumps({"background": spec}))  # trainer's setting, no scene
+    render_run(run, path="orbit", out=tmp_path / "v.mp4", frames=1, png_dir=tmp_path / "png", progress=False)
+    frame = np.asarray(imageio.imread(tmp_path / "png" / "frame_00000.png"))
+    assert np.abs(frame[0, 0].astype(int) - expected).max() <= 1

@@ -43,3 +43,31 @@ def test_has_poses_tells_scenes_from_photo_folders(tmp_path):
     assert has_poses(tmp_path / "gen" / "colmap") and has_poses(tmp_path / "gen" / "blender")
     assert not has_poses(tmp_path / "gen" / "colmap" / "images")  # photos only
     assert not has_poses(tmp_path / "missing")
+
+
+def test_run_on_photos_goes_through_sfm(tmp_path, capsys):
+    """A folder of photos without poses: SfM into RUN/scene, then training on that scene."""
+    from edgs.cli import main
+    from test_app_sfm import _video_cameras, textured_world, write_views
+
+    pytest.importorskip("edgs.train.trainer")
+    world = textured_world()
+    cameras = _video_cameras(12)
+    import dataclasses
+
+    photos = [dataclasses.replace(c, name=f"{c.name}.png") for c in cameras]
+    write_views(tmp_path / "photos", world, photos)
+    run = tmp_path / "run"
+    code = main(["run", str(tmp_path / "photos"), "--out", str(run), "--init", "sfm", "--steps", "5",
+                 "--eval-steps", "5", "--video-frames", "2", "--quiet", "--device", "cpu", "--threads", "2"])
+    captured = capsys.readouterr()
+    out = captured.out
+    assert code == 0, captured.err
+    assert "structure from motion" in out and "registered" in out
+    report = json.loads((run / "scene" / "sfm_report.json").read_text())
+    assert report["num_registered"] >= 11
+    config_text = (run / "config.yaml").read_text()
+    assert str(run / "scene") in config_text  # the trainer used the SfM scene
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert metrics["steps"] == 5 and metrics["initial_gaussians"] == report["num_points3d"]
+    assert (run / "video.mp4").is_file()

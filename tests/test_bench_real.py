@@ -5,9 +5,7 @@ sigma, sparse views thin the training split, motion is recorded."""
 from __future__ import annotations
 
 import csv
-import dataclasses
 import json
-import re
 
 import numpy as np
 import pytest
@@ -82,7 +80,8 @@ def test_noise_reaches_the_trainer_with_the_requested_sigma(tmp_path, tiny_scene
     store = ResultStore(tmp_path / "bench")
     summary = run_suite(suite, [tiny_scene], budget.with_steps(5), store, TrainerRunner(), progress=False)
     assert summary.ran == 1, store.load("custom", "generated", "sfm_noise")
-    job = Job("custom", tiny_scene, config, budget.with_steps(5), tmp_path / "bench" / "runs" / "custom" / "generated" / "sfm_noise")
+    job = Job("custom", tiny_scene, config, budget.with_steps(5),
+              tmp_path / "bench" / "runs" / "custom" / "generated" / "sfm_noise")
     noisy = read_ply(job.run_dir / "init.ply")
     cfg = TrainerRunner().train_config(job)
     world = load_world_scene(cfg)

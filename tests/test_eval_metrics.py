@@ -76,3 +76,17 @@ def test_training_ssim_equals_protocol_ssim_and_is_differentiable():
 def test_quantize_is_png_rounding():
     v = torch.tensor([[[0.0, 0.5 / 255, 1.49 / 255], [0.999, 1.2, -0.1]]])
     assert metrics.quantize(v).tolist() == [[[0, 1, 1], [255, 255, 0]]]
+
+
+def test_fused_ssim_loss_equals_ours_when_present():
+    """The render stage's fused D-SSIM (used by the trainer when present) against our conv2d one."""
+    pytest.importorskip("edgs.render.ssim")
+    a, b = _pair(4)
+    x = torch.from_numpy(a.astype(np.float32) / 255).requires_grad_(True)
+    y = torch.from_numpy(b.astype(np.float32) / 255)
+    ours = losses.d_ssim(x, y, use_fused=False)
+    (g_ours,) = torch.autograd.grad(ours, x)
+    fused = losses.d_ssim(x, y, use_fused=True)
+    (g_fused,) = torch.autograd.grad(fused, x)
+    assert abs(float(ours) - float(fused)) < 1e-5
+    assert torch.allclose(g_ours, g_fused, atol=1e-7)

@@ -138,6 +138,14 @@ def test_per_camera_sh_coefficients():
     assert_same(run(scene, 40, 32, "cpu"), run(scene, 40, 32, "reference"), 1e-10, 1e-8)
 
 
+def test_many_feature_channels_are_chunked():
+    scene = make_scene(80, 24, 20, seed=17)
+    g = torch.Generator().manual_seed(2)
+    scene["colors"] = torch.rand(80, 70, generator=g, dtype=torch.float64)  # > 64 channels
+    assert_same(run(scene, 24, 20, "cpu", sh_degree=None), run(scene, 24, 20, "reference", sh_degree=None),
+                1e-10, 1e-8)
+
+
 @pytest.mark.parametrize("degree", [0, 1, 2])
 def test_lower_sh_degrees_with_extra_coefficients(degree):
     scene = make_scene(120, 32, 32, seed=5)  # K = 16 coefficients, fewer used
@@ -317,3 +325,26 @@ def test_bad_inputs_raise_edgs_error():
     with pytest.raises(EdgsError):
         rasterize(scene["means"], scene["quats"], scene["scales"], scene["opacities"], scene["colors"],
                   scene["viewmats"], scene["Ks"], 8, 8, sh_degree=3, backend="gsplat")
+
+
+def test_fallback_without_compiled_kernels_uses_reference(tmp_path):
+    """No compiler (simulated): backend='auto'/'cpu' warns and renders with the torch reference."""
+    import subprocess
+    import sys
+
+    code = (
+        "import warnings, torch\n"
+        "from edgs.render import rasterize, cpu\n"
+        "assert not cpu.available()\n"
+        "m = torch.tensor([[0.0, 0.0, 2.0]]); q = torch.tensor([[1.0, 0, 0, 0]]); s = torch.full((1, 3), 0.1)\n"
+        "K = torch.tensor([[[20.0, 0, 8], [0, 20.0, 8], [0, 0, 1]]])\n"
+        "with warnings.catch_warnings(record=True) as w:\n"
+        "    warnings.simplefilter('always')\n"
+        "    c, a, _ = rasterize(m, q, s, torch.tensor([0.9]), torch.ones(1, 3), torch.eye(4)[None], K, 16, 16)\n"
+        "assert any('reference' in str(x.message) for x in w)\n"
+        "assert float(a.max()) > 0.5\n"
+        "print('ok')\n"
+    )
+    env = dict(__import__("os").environ, EDGS_DISABLE_KERNELS="1")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and "ok" in out.stdout, out.stderr[-2000:]

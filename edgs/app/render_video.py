@@ -77,9 +77,35 @@ def load_run(path: str | Path, load_scene: bool = True) -> RunData:
             background = np.asarray(scene.background, dtype=np.float64)
     if not cameras:
         cameras = _cameras_json(run_dir)
-    if "background" in config and config["background"] is not None:
-        background = np.asarray(config["background"], dtype=np.float64).reshape(3)
+    background = run_background(config.get("background"), scene, background)
     return RunData(ply=ply, gaussians=gaussians, cameras=cameras, background=background, scene=scene)
+
+
+def run_background(spec, scene, default: np.ndarray) -> np.ndarray:
+    """The background the run was trained with: the trainer's `background` setting
+    ("auto" | "scene" | "black" | "white" | "r,g,b" or a list), resolved as the trainer does."""
+    if spec is None:
+        return default
+    if isinstance(spec, (list, tuple)):
+        return np.asarray(spec, dtype=np.float64).reshape(3)
+    text = str(spec).strip().lower()
+    if scene is not None:
+        try:
+            from edgs.train.trainer import resolve_background
+        except ImportError:
+            resolve_background = None
+        if resolve_background is not None:
+            return np.asarray(resolve_background(text, scene), dtype=np.float64)
+    named = {"black": np.zeros(3), "white": np.ones(3)}
+    if text in named:
+        return named[text]
+    try:
+        rgb = np.asarray([float(v) for v in text.split(",")], dtype=np.float64)
+        if rgb.shape == (3,):
+            return rgb
+    except ValueError:
+        pass
+    return default  # "auto"/"scene" without a loadable scene
 
 
 def _cameras_json(run_dir: Path) -> list[Camera]:

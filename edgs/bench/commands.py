@@ -15,8 +15,9 @@ def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
         "bench", help="reproduce the paper's comparisons at CPU budgets",
         description="Run a benchmark suite; results are resumable JSON files, the report is markdown + PNG plots. "
-                    f"Suites: {', '.join(SUITES)}; presets: {', '.join(PRESETS)} (quick: <= 20 min, full: <= 3 h "
-                    "on 2 CPU cores).")
+                    f"Suites: {', '.join(SUITES)}; presets: {', '.join(PRESETS)} (quick: about 12 min on 2 CPU "
+                    "cores; full: every suite on lego, fern, dtu_scan24 at 2000 steps, about a day on 2 CPU cores "
+                    "- `--list` estimates it from earlier runs).")
     p.add_argument("suite", help=f"one of {', '.join(list(PRESETS) + list(SUITES))}")
     p.add_argument("--scenes", nargs="+", default=None,
                    help="comma/space separated: lego, fern, dtu_scan24 (../shared/scenes), generated, or paths "
@@ -53,7 +54,8 @@ def plan(args) -> tuple[list, list, object, str]:
         suites = [select_configs(s, preset["configs"].get(s.name)) for s in suites]
     budget_name = args.budget or (preset["budget"] if preset else "quick")
     budget = BUDGETS[budget_name].with_steps(args.steps)
-    scene_args = scene_mod.parse_scene_list(args.scenes) or list(preset["scenes"] if preset else PRESETS["quick"]["scenes"])
+    default_scenes = preset["scenes"] if preset else PRESETS["quick"]["scenes"]
+    scene_args = scene_mod.parse_scene_list(args.scenes) or list(default_scenes)
     try:
         generated = tuple(int(v) for v in args.generated.split(","))
         assert len(generated) == 4
@@ -104,7 +106,8 @@ def run(args) -> int:
                     print(f"{s.name}/{spec.name}/{c.name}\t{budget.steps} steps\t{recipe}")
         total, unknown = estimate_seconds(jobs, store)
         unique = len({(j.scene.name, j.fingerprint()) for j in jobs})
-        print(f"{len(jobs)} jobs, {unique} distinct runs; estimated {total / 60:.0f} min on this machine from earlier runs in {args.out}"
+        print(f"{len(jobs)} jobs, {unique} distinct runs; estimated {total / 60:.0f} min on this machine "
+              f"from earlier runs in {args.out}"
               + (f" ({unknown} runs without a measurement of their scene)" if unknown else ""))
         return 0
     if not args.report_only:

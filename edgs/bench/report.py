@@ -211,7 +211,8 @@ def plot_sweep(records: list[dict], path: Path, reference: str = "3dgs") -> Path
     return _save(fig, path)
 
 
-MOTION_KEYS = (("displacement_position", "position displacement"), ("trajectory_position", "position trajectory length"),
+MOTION_KEYS = (("displacement_position", "position displacement"),
+               ("trajectory_position", "position trajectory length"),
                ("displacement_color", "colour displacement"), ("trajectory_color", "colour trajectory length"))
 
 
@@ -341,7 +342,8 @@ def _time_to_target_lines(suite: Suite, by_scene: dict, facts: list[str]) -> lis
             dp = _diff(metric(r, "psnr"), metric(base, "psnr"))
             if dp is not None:
                 facts.append(f"{suite.name}/{scene}: final test PSNR of {e['label']} minus {base_label}: {dp:+.2f} dB "
-                             f"({fmt_count(r.get('num_gaussians'))} vs {fmt_count(base.get('num_gaussians'))} Gaussians).")
+                             f"({fmt_count(r.get('num_gaussians'))} vs "
+                             f"{fmt_count(base.get('num_gaussians'))} Gaussians).")
     if not rows:
         return []
     return ["", f"Time to reach the {base_label} final PSNR / SSIM (from convergence.csv, linear interpolation, "
@@ -434,8 +436,8 @@ def write_report(path: str | Path, suites: list[Suite], store: ResultStore, scen
               "EDGS init sizes are scaled to the budget (the paper: 180 references x 20k matches); 'EDGS init + "
               "ADC/MCMC' uses 140/180 of the references and 8.5k/20k of the matches, as in Table ours_plus_adc.", ""]
     lines += ["How to reproduce (results are resumable; a finished configuration is never recomputed):", "",
-              "```", "edgs bench quick   # <= 20 min on 2 CPU cores: main configurations on generated + dtu_scan24",
-              "edgs bench full    # every suite on lego, fern, dtu_scan24 at the full budget",
+              "```", "edgs bench quick   # ~12 min on 2 CPU cores: main configurations on generated + dtu_scan24",
+              "edgs bench full    # every suite on lego, fern, dtu_scan24 at 2000 steps (about a day on 2 CPU cores)",
               "edgs bench SUITE --scenes lego,fern --budget full --steps N   # one suite, other budget",
               "edgs bench full --list   # the jobs and a time estimate from earlier runs", "```", ""]
     lines += ["## Automatic comparisons", ""]

@@ -112,11 +112,12 @@ class Budget:
 
 
 BUDGETS: dict[str, Budget] = {
-    # <= 20 minutes on 2 slow CPU cores: small scenes, few hundred steps.
+    # <= 20 minutes on 2 slow CPU cores (measured ~12 min for the quick preset): few hundred steps.
     "quick": Budget(name="quick", steps=250, num_refs=8, matches_per_ref=2000, neighbours=2,
                     random_points=10_000, eval_every=25, convergence_views=3, motion_subset=1000,
                     motion_every=1),
-    # <= 3 hours: every suite on lego, fern and dtu_scan24 at a few thousand steps.
+    # every suite on lego, fern and dtu_scan24 at a few thousand steps: ~114 distinct runs, which is
+    # about a day on 2 slow CPU cores (0.2-0.5 s per step); `edgs bench full --list` estimates it.
     "full": Budget(name="full", steps=2000, num_refs=24, matches_per_ref=3000, neighbours=2,
                    random_points=PAPER_RANDOM_POINTS // 5, eval_every=100, convergence_views=4, motion_subset=2000,
                    motion_every=10),
@@ -170,7 +171,8 @@ def _components_configs() -> tuple[BenchConfig, ...]:
         BenchConfig("full", "EDGS (full)", init_options=opts(True, True, True)),
         BenchConfig("no_sh", "w/o SH init", init_options=opts(True, True, False)),
         BenchConfig("no_proj", "w/o p_proj", init_options=opts(True, False, False)),
-        BenchConfig("no_corr", "w/o p_corr (sample ∝ confidence)", init_options=opts(False, True, False, "confidence")),
+        BenchConfig("no_corr", "w/o p_corr (sample ∝ confidence)",
+                    init_options=opts(False, True, False, "confidence")),
         BenchConfig("baseline", "baseline (no filters, no SH)", init_options=opts(False, False, False)),
         BenchConfig("3dgs", "3DGS (ADC)", init="baseline", strategy="3dgs"),
     )

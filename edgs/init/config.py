@@ -54,7 +54,11 @@ class InitConfig:
             supplement: full pseudo-inverse fit, index 0 then replaced by the reference
             colour).
         dc_from_reference: DC from the reference pixel (else from the fit).
-        scale_k: isotropic sigma = scale_k * depth / focal_px (world units).
+        scale_k: isotropic sigma = scale_k * depth / focal_px (world units), i.e. k
+            pixels at the reference view. Default 2: about the spacing of the samples of
+            one reference (sqrt(passing pixels / M) ~ 1.6-2.5 px at the paper's density),
+            the 3DGS rule of sigma ~ neighbour distance; best of k = 0.5/1/2/4 in a short
+            training (docs/performance.md, "Initialisation").
         opacity: initial opacity (0.5).
         seed: random seed of k-means and sampling.
     """
@@ -78,12 +82,12 @@ class InitConfig:
     use_reprojection_filter: bool = True
     sampling: str = "uniform"
     samples_per_reference: int = 20_000
-    multiview_refine: bool = True
+    multiview_refine: bool = False
     fit_sh: bool = True
     sh_degree: int = 3
     sh_rest_mode: str = "residual"
     dc_from_reference: bool = True
-    scale_k: float = 1.0
+    scale_k: float = 2.0
     opacity: float = 0.5
     seed: int = 0
     device: str = "cpu"

@@ -22,6 +22,7 @@ import torch
 from edgs.render import _build
 
 TILE_SIZE = 16
+MAX_CHANNELS = 64  # as in csrc/raster.cpp
 _P = ctypes.c_void_p
 _I = ctypes.c_int
 _L = ctypes.c_int64
@@ -272,5 +273,16 @@ def composite(means2d, conics, colors, opacities, depths, radii, width, height, 
     else:
         C, N = int(n_cameras), 1
     geometry = (int(C), int(N), int(width), int(height), bool(absgrad))
-    return _Composite.apply(means2d, conics, colors, opacities, backgrounds, depths.detach(), radii, camera_ids,
-                            geometry)
+    D = colors.shape[-1]
+    if D <= MAX_CHANNELS:
+        return _Composite.apply(means2d, conics, colors, opacities, backgrounds, depths.detach(), radii, camera_ids,
+                                geometry)
+    # the kernels keep per-tile buffers for at most MAX_CHANNELS channels: composite in chunks
+    outs, alphas = [], None
+    for start in range(0, D, MAX_CHANNELS):
+        bg = backgrounds[..., start:start + MAX_CHANNELS] if backgrounds is not None else None
+        c, a = _Composite.apply(means2d, conics, colors[..., start:start + MAX_CHANNELS], opacities, bg,
+                                depths.detach(), radii, camera_ids, geometry if start == 0 else geometry[:4] + (False,))
+        outs.append(c)
+        alphas = a if alphas is None else alphas
+    return torch.cat(outs, dim=-1), alphas

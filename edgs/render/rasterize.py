@@ -155,7 +155,9 @@ def _choose_backend(backend: str, means: Tensor) -> str:
     if backend not in ("auto", "cpu", "gsplat", "reference"):
         raise EdgsError(f"rasterize: unknown backend {backend!r}")
     if backend == "auto":
-        return "gsplat" if means.is_cuda and torch.cuda.is_available() else "cpu"
+        if means.is_cuda and torch.cuda.is_available():
+            return "gsplat"
+        backend = "cpu"
     if backend == "gsplat" and not (means.is_cuda and torch.cuda.is_available()):
         raise EdgsError("rasterize: backend='gsplat' needs CUDA tensors and torch.cuda.is_available()")
     if backend == "cpu" and means.is_cuda:

@@ -284,11 +284,16 @@ class Trainer:
         o = self.config.optim
         lrs = {"means": o.means_lr * self.extent, "quats": o.quats_lr, "scales": o.scales_lr,
                "opacities": o.opacities_lr, "sh0": o.sh0_lr, "shN": o.shN_lr}
-        self.optimizers = {
-            name: torch.optim.Adam([{"params": [self.params[name]], "lr": lrs[name], "name": name}], eps=o.eps,
-                                   betas=(0.9, 0.999))
-            for name in PARAM_NAMES
-        }
+        self.optimizers = {name: self._adam(name, lrs[name]) for name in PARAM_NAMES}
+
+    def _adam(self, name: str, lr: float) -> torch.optim.Adam:
+        groups = [{"params": [self.params[name]], "lr": lr, "name": name}]
+        if self.config.optim.fused_adam:
+            try:
+                return torch.optim.Adam(groups, eps=self.config.optim.eps, betas=(0.9, 0.999), fused=True)
+            except (RuntimeError, TypeError, ValueError):  # no fused kernel for this device/dtype
+                pass
+        return torch.optim.Adam(groups, eps=self.config.optim.eps, betas=(0.9, 0.999))
 
     # -- schedules -----------------------------------------------------------------------
     def means_lr(self, step: int) -> float:
@@ -317,7 +322,7 @@ class Trainer:
         with self.timer("forward"):
             image, _, info = render(self.params, camera, sh_degree, background)
             self.strategy.step_pre_backward(self.params, self.optimizers, self.strategy_state, step, info)
-            loss, parts = photometric_loss(image, target, cfg.loss.ssim_lambda)
+            loss, parts = photometric_loss(image, target, cfg.loss.ssim_lambda, cfg.loss.fused_ssim)
             loss = loss + self._regularisers()
         if not torch.isfinite(loss):
             raise TrainingDiverged(self._diverged_message(step, "loss"))

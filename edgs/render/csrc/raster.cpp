@@ -453,6 +453,76 @@ inline TileBox tile_box(int width, int height, int64_t tile) {
     return b;
 }
 
+// One row of an entry's footprint in the forward pass: W lanes from lane `base`, masked to [lo, hi).
+template <typename T, int DT, int W>
+inline void fwd_row(int base, int D_, T lo, T hi, T dy, T cdy, T op, int32_t k1, const T* qa, const T* qb,
+                    const T* lane_j, const T* col, T* tr, T* dn, int32_t* ls, T* ac, T* fin_lanes) {
+    const int D = DT > 0 ? DT : D_;
+    const T alpha_min = (T)ALPHA_MIN, alpha_max = (T)0.999, t_min = (T)1e-4;
+#pragma omp simd
+    for (int jj = 0; jj < W; ++jj) {
+        const int j = base + jj;
+        const T sigma = qa[j] + dy * qb[j] + cdy;
+        const T vis = op * exp_vec(-sigma);
+        const T alpha = vis < alpha_max ? vis : alpha_max;
+        const T m_ok = (lane_j[j] >= lo ? (T)1 : (T)0) * (lane_j[j] < hi ? (T)1 : (T)0) * ((T)1 - dn[j]) *
+                       (sigma >= 0 ? (T)1 : (T)0) * (alpha >= alpha_min ? (T)1 : (T)0);
+        const T t = tr[j];
+        const T next = t * (1 - alpha);
+        const T m_fin = m_ok * (next <= t_min ? (T)1 : (T)0);
+        const T m_use = m_ok - m_fin;
+        const T w = m_use * alpha * t;
+        for (int d = 0; d < D; ++d) ac[d * TILE_PIX + j] += w * col[d];
+        tr[j] = m_use > 0 ? next : t;
+        ls[j] = m_use > 0 ? k1 : ls[j];
+        dn[j] += m_fin;
+        fin_lanes[j] += m_fin;
+    }
+}
+
+// One row in the backward pass (see raster_bwd_tile).
+template <typename T, int DT, int W>
+inline void bwd_row(int base, int D_, int r, T lo, T hi, T dy, T cdy, T bdy, T mx, T ca, T cb, T cc, T op,
+                    int32_t k, const T* qa, const T* qb, const T* lane_x, const T* lane_j, const T* col, T* tr,
+                    const T* tl, const int32_t* ls, const T* dC, T* behind, T* l_col, T* l_mx, T* l_my, T* l_a,
+                    T* l_b, T* l_c, T* l_o, T* l_ax, T* l_ay) {
+    const int D = DT > 0 ? DT : D_;
+    const T alpha_min = (T)ALPHA_MIN, alpha_max = (T)0.999;
+#pragma omp simd
+    for (int jj = 0; jj < W; ++jj) {
+        const int j = base + jj;
+        const T dx = mx - lane_x[j];
+        const T sigma = qa[j] + dy * qb[j] + cdy;
+        const T ex = exp_vec(-sigma);
+        const T vis = op * ex;
+        const T alpha = vis < alpha_max ? vis : alpha_max;
+        const T m_ok = (lane_j[j] >= lo ? (T)1 : (T)0) * (lane_j[j] < hi ? (T)1 : (T)0) *
+                       (k < ls[j] ? (T)1 : (T)0) * (sigma >= 0 ? (T)1 : (T)0) * (alpha >= alpha_min ? (T)1 : (T)0);
+        const T ra = 1 / (1 - alpha);
+        const T t_front = tr[j] * ra;
+        const T w = m_ok * alpha * t_front;
+        T v_alpha = tl[j] * ra;
+        for (int d = 0; d < D; ++d) {
+            const T dc = dC[d * TILE_PIX + r + j];
+            l_col[d * TILE + j] += w * dc;
+            v_alpha += (col[d] * t_front - behind[d * TILE_PIX + r + j] * ra) * dc;
+            behind[d * TILE_PIX + r + j] += col[d] * w;
+        }
+        tr[j] = m_ok > 0 ? t_front : tr[j];
+        const T m_g = m_ok * (vis <= alpha_max ? (T)1 : (T)0);
+        const T v_sigma = -m_g * vis * v_alpha;
+        l_o[j] += m_g * ex * v_alpha;
+        l_a[j] += (T)0.5 * v_sigma * dx * dx;
+        l_b[j] += v_sigma * dx * dy;
+        l_c[j] += (T)0.5 * v_sigma * dy * dy;
+        const T gx = v_sigma * (ca * dx + bdy), gy = v_sigma * (cb * dx + cc * dy);
+        l_mx[j] += gx;
+        l_my[j] += gy;
+        l_ax[j] += std::abs(gx);
+        l_ay[j] += std::abs(gy);
+    }
+}
+
 // Forward, one tile: entries front to back; each row of an entry's footprint is processed as
 // 16 masked lanes (a fixed trip count that vectorises fully), pixels outside [xa, xb) masked.
 template <typename T, int DT>
@@ -522,23 +592,12 @@ void raster_fwd_tile(const RasterArgs<T>& a, int64_t tile, T* out_colors, T* out
             int32_t* ls = last + ry * TILE;
             T* ac = acc + ry * TILE;
             const T cdy = (T)0.5 * cc * dy * dy;
-#pragma omp simd
-            for (int j = 0; j < TILE; ++j) {
-                const T sigma = qa[j] + dy * qb[j] + cdy;
-                const T vis = op * exp_vec(-sigma);
-                const T alpha = vis < alpha_max ? vis : alpha_max;
-                const T m_ok = (lane_j[j] >= lo ? (T)1 : (T)0) * (lane_j[j] < hi ? (T)1 : (T)0) * ((T)1 - dn[j]) *
-                               (sigma >= 0 ? (T)1 : (T)0) * (alpha >= alpha_min ? (T)1 : (T)0);
-                const T t = tr[j];
-                const T next = t * (1 - alpha);
-                const T m_fin = m_ok * (next <= t_min ? (T)1 : (T)0);
-                const T m_use = m_ok - m_fin;
-                const T w = m_use * alpha * t;
-                for (int d = 0; d < D; ++d) ac[d * TILE_PIX + j] += w * col[d];
-                tr[j] = m_use > 0 ? next : t;
-                ls[j] = m_use > 0 ? k1 : ls[j];
-                dn[j] += m_fin;
-                fin_lanes[j] += m_fin;
+            // narrow spans run 8 lanes from an offset, wider ones the full 16
+            if (hi - lo <= 8) {
+                const int base = std::min((int)lo, TILE - 8);
+                fwd_row<T, DT, 8>(base, D, lo, hi, dy, cdy, op, k1, qa, qb, lane_j, col, tr, dn, ls, ac, fin_lanes);
+            } else {
+                fwd_row<T, DT, TILE>(0, D, lo, hi, dy, cdy, op, k1, qa, qb, lane_j, col, tr, dn, ls, ac, fin_lanes);
             }
         }
         T newly_done = 0;
@@ -603,6 +662,12 @@ void raster_bwd_tile(const RasterArgs<T>& a, int64_t tile, const T* v_colors, co
             max_last = std::max(max_last, (int)last[p]);
         }
     }
+    int row_max_last[TILE];  // rows whose pixels all stopped before entry k are skipped
+    for (int ry = 0; ry < TILE; ++ry) {
+        int m = 0;
+        for (int j = 0; j < TILE; ++j) m = std::max(m, (int)last[ry * TILE + j]);
+        row_max_last[ry] = m;
+    }
     const T alpha_min = (T)ALPHA_MIN, alpha_max = (T)0.999;
     alignas(64) T l_mx[TILE], l_my[TILE], l_a[TILE], l_b[TILE], l_c[TILE], l_o[TILE], l_ax[TILE], l_ay[TILE];
     alignas(64) T l_col[DM * TILE];
@@ -625,6 +690,7 @@ void raster_bwd_tile(const RasterArgs<T>& a, int64_t tile, const T* v_colors, co
         T rows_lo[TILE], rows_hi[TILE];
         int nrows = 0;
         for (int py = by0; py < by1; ++py) {
+            if (k >= row_max_last[py - ty0]) continue;
             const T dy = my - ((T)py + (T)0.5);
             int xa, xb;
             if (!row_span(mx, ca, cb, cc, limit, dy, bx0, bx1, xa, xb)) continue;
@@ -648,38 +714,13 @@ void raster_bwd_tile(const RasterArgs<T>& a, int64_t tile, const T* v_colors, co
             const T* tl = tail + r;
             const int32_t* ls = last + r;
             const T cdy = (T)0.5 * cc * dy * dy, bdy = cb * dy;
-#pragma omp simd
-            for (int j = 0; j < TILE; ++j) {
-                const T dx = mx - lane_x[j];
-                const T sigma = qa[j] + dy * qb[j] + cdy;
-                const T ex = exp_vec(-sigma);
-                const T vis = op * ex;
-                const T alpha = vis < alpha_max ? vis : alpha_max;
-                const T m_ok = (lane_j[j] >= lo ? (T)1 : (T)0) * (lane_j[j] < hi ? (T)1 : (T)0) *
-                               (k < ls[j] ? (T)1 : (T)0) * (sigma >= 0 ? (T)1 : (T)0) *
-                               (alpha >= alpha_min ? (T)1 : (T)0);
-                const T ra = 1 / (1 - alpha);
-                const T t_front = tr[j] * ra;
-                const T w = m_ok * alpha * t_front;
-                T v_alpha = tl[j] * ra;
-                for (int d = 0; d < D; ++d) {
-                    const T dc = dC[d * TILE_PIX + r + j];
-                    l_col[d * TILE + j] += w * dc;
-                    v_alpha += (col[d] * t_front - behind[d * TILE_PIX + r + j] * ra) * dc;
-                    behind[d * TILE_PIX + r + j] += col[d] * w;
-                }
-                tr[j] = m_ok > 0 ? t_front : tr[j];
-                const T m_g = m_ok * (vis <= alpha_max ? (T)1 : (T)0);
-                const T v_sigma = -m_g * vis * v_alpha;
-                l_o[j] += m_g * ex * v_alpha;
-                l_a[j] += (T)0.5 * v_sigma * dx * dx;
-                l_b[j] += v_sigma * dx * dy;
-                l_c[j] += (T)0.5 * v_sigma * dy * dy;
-                const T gx = v_sigma * (ca * dx + bdy), gy = v_sigma * (cb * dx + cc * dy);
-                l_mx[j] += gx;
-                l_my[j] += gy;
-                l_ax[j] += std::abs(gx);
-                l_ay[j] += std::abs(gy);
+            if (hi - lo <= 8) {
+                const int base = std::min((int)lo, TILE - 8);
+                bwd_row<T, DT, 8>(base, D, r, lo, hi, dy, cdy, bdy, mx, ca, cb, cc, op, k, qa, qb, lane_x, lane_j, col,
+                                  tr, tl, ls, dC, behind, l_col, l_mx, l_my, l_a, l_b, l_c, l_o, l_ax, l_ay);
+            } else {
+                bwd_row<T, DT, TILE>(0, D, r, lo, hi, dy, cdy, bdy, mx, ca, cb, cc, op, k, qa, qb, lane_x, lane_j,
+                                     col, tr, tl, ls, dC, behind, l_col, l_mx, l_my, l_a, l_b, l_c, l_o, l_ax, l_ay);
             }
         }
         if (!any) continue;
