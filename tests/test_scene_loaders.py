@@ -238,3 +238,23 @@ def test_transforms_per_frame_intrinsics_and_camera_angle(generated_scene_dir, t
     assert (c4.fx, c4.fy, c4.cx, c4.cy) == (150.0, 151.0, 60.0, 50.0)
     np.testing.assert_allclose([c5.fx, c5.fy], fx, rtol=1e-12)
     assert (c5.cx, c5.cy) == (generated_scene_dir.cameras[5].cx, generated_scene_dir.cameras[5].cy)
+
+
+def test_colmap_split_file_is_honoured(generated_scene_dir, tmp_path):
+    """`edgs sfm --known-poses` writes split.json; the COLMAP loader must use it instead of every-8th."""
+    import json
+    import shutil
+
+    from edgs.scene import load_scene
+
+    root = tmp_path / "colmap"
+    shutil.copytree(generated_scene_dir.root / "colmap", root)
+    names = sorted(c.name for c in load_scene(root).cameras)
+    test = names[1:4]
+    (root / "split.json").write_text(json.dumps({"train": [n for n in names if n not in test], "test": test}))
+    scene = load_scene(root)
+    assert [scene.cameras[i].name for i in scene.test_ids] == test
+    assert len(scene.train_ids) == len(names) - 3
+    (root / "split.json").write_text("{not json")
+    with pytest.raises(Exception, match="split.json"):
+        load_scene(root)

@@ -192,6 +192,8 @@ def _assemble(root: Path, fmt: str, views: list[_View], points, colors, config: 
 
 
 def _split(root: Path, views: list[_View], config: SceneConfig) -> tuple[list[int], list[int]]:
+    if config.use_dataset_split:
+        _apply_split_file(root, views)
     has_own = config.use_dataset_split and any(v.split is not None for v in views)
     if has_own:
         train = [i for i, v in enumerate(views) if v.split == "train"]
@@ -206,6 +208,21 @@ def _split(root: Path, views: list[_View], config: SceneConfig) -> tuple[list[in
     if not train:
         raise SceneError(f"{root}: the training split is empty ({len(views)} cameras, test_every={config.test_every})")
     return train, test
+
+
+def _apply_split_file(root: Path, views: list[_View]) -> None:
+    """Honour root/split.json ({"train": [names], "test": [names]}), as `edgs sfm --known-poses` writes it."""
+    path = root / "split.json"
+    if not path.is_file() or any(v.split is not None for v in views):
+        return
+    try:
+        split = json.loads(path.read_text())
+        train, test = set(split["train"]), set(split["test"])
+    except (ValueError, KeyError, TypeError) as exc:
+        raise SceneError(f"{path}: not a split file with 'train' and 'test' name lists ({exc})") from exc
+    for v in views:
+        name = v.camera.name
+        v.split = "test" if name in test else "train" if name in train else "unused"
 
 
 def _default_cache_dir() -> Path:
