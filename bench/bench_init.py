@@ -196,7 +196,7 @@ def short_training(scene, k: float, args) -> dict:
 def cmd_ablations(args) -> None:
     scene, world, _ = make(args.views, args.size)
     variants = {
-        "default": {}, "no_multiview": {"multiview_refine": False}, "no_conf_filter": {"use_confidence_filter": False},
+        "default": {}, "multiview_refine": {"multiview_refine": True}, "no_conf_filter": {"use_confidence_filter": False},
         "no_reproj_filter": {"use_reprojection_filter": False}, "confidence_sampling": {"sampling": "confidence"},
         "sh_paper_mode": {"sh_rest_mode": "paper"}, "no_sh_fit": {"fit_sh": False},
     }

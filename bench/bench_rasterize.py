@@ -103,7 +103,12 @@ def intersections(n, width, height):
           - torch.floor((m[:, 0] - r[:, 0]) / 16).clamp(0, math.ceil(width / 16)))
     ty = (torch.ceil((m[:, 1] + r[:, 1]) / 16).clamp(0, math.ceil(height / 16))
           - torch.floor((m[:, 1] - r[:, 1]) / 16).clamp(0, math.ceil(height / 16)))
-    return int(vis.sum()), int((tx * ty).sum())
+    from edgs.render import cpu
+
+    _, tile_list = cpu.bin_tiles(info["means2d"].reshape(-1, 2).contiguous(), info["radii"].reshape(-1, 2).contiguous(),
+                                 info["depths"].reshape(-1).contiguous(), None, 1, n, width, height,
+                                 info["conics"].reshape(-1, 3).contiguous(), info["opacities"].reshape(-1).contiguous())
+    return int(vis.sum()), int((tx * ty).sum()), int(tile_list.numel())
 
 
 def bench_ssim(repeats):
@@ -184,14 +189,15 @@ def main(argv=None):
             print(f"{name:40s} {ms:7.1f} CPU ms")
         return
     sizes = [(20_000, 256, 256), (100_000, 512, 384)] + ([] if args.quick else [(500_000, 1024, 768)])
-    print("| Gaussians | image | visible | tile intersections (radii boxes) | forward ms (CPU ms) | forward+backward ms (CPU ms) |")
+    print("| Gaussians | image | visible | tile intersections: radii boxes / ellipse-culled (used) |"
+          " forward ms (CPU ms) | forward+backward ms (CPU ms) |")
     print("|---|---|---|---|---|---|")
     for n, w, h in sizes:
-        vis, isect = intersections(n, w, h)
+        vis, isect, used = intersections(n, w, h)
         reps = args.repeats if n < 500_000 else max(3, args.repeats // 2)
         f, fb = bench_size(n, w, h, reps)
         cf, cfb = CPU_TIMES[-2:]
-        print(f"| {n} | {w}x{h} | {vis} | {isect} | {f:.1f} ({cf:.0f}) | {fb:.1f} ({cfb:.0f}) |", flush=True)
+        print(f"| {n} | {w}x{h} | {vis} | {isect} / {used} | {f:.1f} ({cf:.0f}) | {fb:.1f} ({cfb:.0f}) |", flush=True)
     if not args.quick:
         f, fb = bench_size(20_000, 256, 256, 3, backend="reference")
         fc, fbc = bench_size(20_000, 256, 256, args.repeats)

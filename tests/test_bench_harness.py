@@ -350,3 +350,22 @@ def test_sweep_points_use_the_resolved_counts(tmp_path):
     assert store.load("sweeps", "alpha", "nn_3")["recipe"]["edgs"]["neighbours"] == 3
     # the sweep's x=1 points are one run (the default recipe), copied, not retrained
     assert store.load("sweeps", "alpha", "nn_2")["reused_from"] == "sweeps/refs_x1"
+
+
+def test_stale_results_are_flagged_and_recomputed_on_request(tmp_path):
+    store = ResultStore(tmp_path / "bench")
+    suite = select_configs(SUITES["main"], ["edgs", "3dgs"])
+    runner = FakeRunner()
+    run_suite(suite, _specs()[:1], BUDGETS["tiny"], store, runner, progress=False)
+    record = store.load("main", "alpha", "edgs")
+    record["code_version"] = "0ld0ld0ld0ld"
+    store.save(record)
+    md = tmp_path / "r.md"
+    report_mod.write_report(md, [suite], store, ["alpha"], tmp_path / "fig", "cmd")
+    assert "**Warning:** these results come from 2 code version(s)" in md.read_text()
+    run_suite(suite, _specs()[:1], BUDGETS["tiny"], store, runner, progress=False)
+    assert len(runner.calls) == 2  # kept: a finished configuration is not recomputed by default
+    run_suite(suite, _specs()[:1], BUDGETS["tiny"], store, runner, progress=False, stale=True)
+    assert runner.calls[2:] == ["main/alpha/edgs"]
+    report_mod.write_report(md, [suite], store, ["alpha"], tmp_path / "fig", "cmd")
+    assert "**Warning:**" not in md.read_text()

@@ -118,7 +118,7 @@ def _violations(scene, ref, nbs, matches, rp, config):
 def test_no_sampled_point_violates_an_active_threshold(generated, one_reference):
     scene, _ = generated
     ref, nbs, matches = one_reference
-    cfg = InitConfig(samples_per_reference=4000)
+    cfg = InitConfig(samples_per_reference=4000, multiview_refine=True)
     rp = process_reference(scene, ref, nbs, matches, cfg, np.random.default_rng(0), _Timer())
     assert len(rp.points) == 4000 and len(np.unique(rp.pixels)) == 4000
     bad_conf, bad_err = _violations(scene, ref, nbs, matches, rp, cfg)

@@ -296,6 +296,16 @@ def test_deterministic_bit_identical_float32():
         assert torch.equal(a[3][k], b[3][k]), k
     assert torch.equal(a[2]["means2d"].absgrad, b[2]["means2d"].absgrad)
     assert bool((a[2]["means2d"].absgrad >= a[2]["means2d"].grad.abs() - 1e-6).all())
+    # the thread count does not change a bit either
+    import os
+
+    for threads in ("1", "3"):
+        os.environ["EDGS_NUM_THREADS"] = threads
+        try:
+            c = run(scene, 96, 80, "cpu", absgrad=True)
+        finally:
+            del os.environ["EDGS_NUM_THREADS"]
+        assert torch.equal(a[0], c[0]) and all(torch.equal(a[3][k], c[3][k]) for k in PARAMS)
 
 
 def test_radii_match_gsplat_torch_projection_for_opaque_gaussians():

@@ -236,20 +236,20 @@ def test_train_and_eval_commands(tmp_path, capsys):
 
 
 def test_edgs_init_beats_random_init_at_equal_steps(tmp_path):
-    """EDGS vs random init (same trainer, same 30 steps) on a 16-view 96x72 generated scene.
+    """EDGS vs random init (same trainer, same 200 steps) on a 12-view 128x96 generated scene.
 
-    Measured (docs/results.md): EDGS wins clearly on SSIM (0.22 vs 0.15 after 100 steps) but not on
-    PSNR at this tiny size (10.9 vs 13.0 dB: the sparse 1-pixel Gaussians leave dark gaps that the
-    blurry random init does not). The test checks SSIM, the structural quality EDGS is about.
+    Measured (docs/results.md): SSIM 0.246 (EDGS, 6 references x 3000 samples) vs 0.160 (5000 random
+    points). PSNR is not compared: at this size and step count the blurry random init is ahead
+    (12.5 vs 11.8 dB) while EDGS is still rising; in the 800-step demo EDGS leads on both.
     """
     pytest.importorskip("edgs.init.pipeline")
     from edgs.scene.synthetic import generate_scene
 
-    scene, _ = generate_scene(n_views=16, width=96, height=72, seed=0, n_points=1000)
+    scene, _ = generate_scene(n_views=12, width=128, height=96, seed=0, n_points=1000)
     results = {}
-    for name, init in {"edgs": {"method": "edgs", "edgs": {"num_references": 8, "samples_per_reference": 3000}},
+    for name, init in {"edgs": {"method": "edgs", "edgs": {"num_references": 6, "samples_per_reference": 3000}},
                        "random": {"method": "random", "num_random": 5000}}.items():
-        cfg = _config(tmp_path / name, steps=30, init=init, eval={"save_renders": False})
+        cfg = _config(tmp_path / name, steps=200, init=init, eval={"save_renders": False})
         _, metrics = _run(cfg, scene)
         results[name] = metrics["test"]
-    assert results["edgs"]["ssim"] > results["random"]["ssim"] + 0.03, results
+    assert results["edgs"]["ssim"] > results["random"]["ssim"] + 0.04, results

@@ -31,6 +31,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--generated", default="24,96,72,0", help="generated scene: n_views,width,height,seed")
     p.add_argument("--device", default="auto", help="training device (auto, cpu, cuda)")
     p.add_argument("--force", action="store_true", help="recompute finished configurations")
+    p.add_argument("--stale", action="store_true",
+                   help="recompute finished configurations whose results came from other code (see the report)")
     p.add_argument("--report-only", action="store_true", help="only regenerate the report from existing results")
     p.add_argument("--list", action="store_true", help="print the jobs and exit")
     p.add_argument("--no-progress", action="store_true")
@@ -120,7 +122,7 @@ def run(args) -> int:
         for s in suites:
             suite_specs = [x for x in specs if x.name in only[s.name]] if s.name in only else specs
             summary = run_suite(s, suite_specs, budget, store, runner, command=command,
-                                progress=not args.no_progress, force=args.force)
+                                progress=not args.no_progress, force=args.force, stale=args.stale)
             print(f"edgs bench {s.name}: ran {summary.ran}, kept {summary.kept}, reused {summary.reused}, "
                   f"skipped {summary.skipped}, failed {summary.failed}")
     figures = Path(args.figures) if args.figures else Path(args.report).parent / "figures"

@@ -288,6 +288,13 @@ def suite_section(suite: Suite, store: ResultStore, scenes: list[str], figures_d
     by_scene = {s: [r for r in records if r["scene"] == s] for s in scenes if any(r["scene"] == s for r in records)}
     budgets = {(r["budget"]["name"], r["budget"]["steps"]) for r in records}
     lines += ["", "Budget: " + ", ".join(f"`{n}`, {s} steps" for n, s in sorted(budgets)) + "."]
+    from edgs.bench.runner import code_version
+
+    versions = sorted({r.get("code_version") or "unknown" for r in records if r.get("status") == "ok"})
+    if len(versions) > 1 or (versions and versions[0] != code_version()):
+        lines += ["", f"**Warning:** these results come from {len(versions)} code version(s) "
+                      f"({', '.join(versions)}; current {code_version()}): numbers may not be comparable; "
+                      "`--stale` recomputes the out-of-date ones."]
     commands = sorted({r.get("command") for r in records if r.get("command")})
     if commands:
         lines += ["", "Produced by: " + "; ".join(f"`{c}`" for c in commands) + "."]

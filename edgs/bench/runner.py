@@ -112,11 +112,12 @@ class ResultStore:
         os.replace(tmp, path)
         return path
 
-    def find_ok(self, scene: str, fp: str) -> dict | None:
-        """A finished result with this fingerprint in any suite."""
+    def find_ok(self, scene: str, fp: str, code: str | None = None) -> dict | None:
+        """A finished result with this fingerprint in any suite (made by `code`, if given)."""
         for path in sorted(self.root.glob(f"*/{scene}/*.json")):
             record = _read_json(path)
-            if record and record.get("status") == "ok" and record.get("fingerprint") == fp:
+            if record and record.get("status") == "ok" and record.get("fingerprint") == fp \
+                    and (code is None or record.get("code_version") == code):
                 return record
         return None
 
@@ -142,6 +143,40 @@ def _json_default(obj):
     if hasattr(obj, "tolist"):
         return obj.tolist()
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+_CODE_VERSION: str | None = None
+
+
+def code_version() -> str:
+    """A short hash of the package sources outside edgs/bench (what produced a result).
+
+    Results are not invalidated by it (a finished configuration stays finished); the report
+    flags suites whose results come from different code, and `--stale` recomputes those."""
+    global _CODE_VERSION
+    if _CODE_VERSION is None:
+        import hashlib
+
+        root = Path(__file__).resolve().parents[1]
+        digest = hashlib.sha256()
+        for path in sorted(root.rglob("*.py")):
+            rel = path.relative_to(root)
+            if rel.parts[0] == "bench" or "__pycache__" in rel.parts:
+                continue
+            digest.update(str(rel).encode() + b"\0" + path.read_bytes() + b"\0")
+        _CODE_VERSION = digest.hexdigest()[:12]
+    return _CODE_VERSION
+
+
+def git_commit() -> str | None:
+    import subprocess
+
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).resolve().parents[2],
+                             capture_output=True, text=True, timeout=10)
+        return out.stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
 
 
 def machine_info() -> dict:
@@ -178,8 +213,11 @@ class SuiteRunSummary:
 
 def run_suite(suite: Suite, scenes: list[SceneSpec], budget: Budget, store: ResultStore,
               runner: Runner, runs_root: str | Path | None = None, command: str = "",
-              progress: bool = True, force: bool = False) -> SuiteRunSummary:
-    """Run every configuration of `suite` on every scene (resumable, see the module docstring)."""
+              progress: bool = True, force: bool = False, stale: bool = False) -> SuiteRunSummary:
+    """Run every configuration of `suite` on every scene (resumable, see the module docstring).
+
+    force: recompute everything; stale: also recompute results made by other code
+    (`code_version`), and do not copy such results from other suites."""
     from tqdm import tqdm
 
     runs_root = Path(runs_root) if runs_root else store.root / "runs"
@@ -192,14 +230,15 @@ def run_suite(suite: Suite, scenes: list[SceneSpec], budget: Budget, store: Resu
         bar.set_postfix_str(f"{job.scene.name}/{job.config.name}")
         fp = job.fingerprint()
         existing = store.load(suite.name, job.scene.name, job.config.name)
-        if not force and existing and existing.get("status") == "ok" and existing.get("fingerprint") == fp:
+        current = not stale or (existing or {}).get("code_version") == code_version()
+        if not force and existing and existing.get("status") == "ok" and existing.get("fingerprint") == fp and current:
             summary.kept += 1
             continue
         base = _base_record(job, fp, command)
-        other = None if force else store.find_ok(job.scene.name, fp)
+        other = None if force else store.find_ok(job.scene.name, fp, code_version() if stale else None)
         if other is not None:
             record = {**other, **base, "status": "ok", "reused_from": f"{other['suite']}/{other['config']}"}
-            for key in ("created", "elapsed", "run_dir", "machine", "command"):
+            for key in ("created", "elapsed", "run_dir", "machine", "command", "code_version", "git_commit"):
                 record[key] = other.get(key)
             store.save(record)
             summary.reused += 1
@@ -256,6 +295,8 @@ def _base_record(job: Job, fp: str, command: str) -> dict:
         "run_dir": str(job.run_dir),
         "machine": machine_info(),
         "command": command,
+        "code_version": code_version(),
+        "git_commit": git_commit(),
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
     }
 

@@ -37,7 +37,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--no-confidence-filter", action="store_true")
     p.add_argument("--no-reprojection-filter", action="store_true")
     p.add_argument("--sampling", choices=SAMPLING_MODES, default=d.sampling)
-    p.add_argument("--no-multiview", action="store_true", help="no multi-view refinement of multiply-matched points")
+    p.add_argument("--multiview", action="store_true", help="multi-view refinement of points matched in several neighbours")
     p.add_argument("--no-sh", action="store_true", help="DC colour only (no SH fit)")
     p.add_argument("--sh-rest-mode", choices=SH_REST_MODES, default=d.sh_rest_mode)
     p.add_argument("--scale-k", type=float, default=d.scale_k, help="sigma = k * depth / focal_px")
@@ -60,7 +60,7 @@ def config_from_args(args: argparse.Namespace):
         dinov2_weights=args.dinov2_weights, point_cloud=args.point_cloud, tau_corr=args.tau_corr,
         tau_proj_ndc=args.tau_proj_ndc, tau_proj_px=args.tau_proj_px,
         use_confidence_filter=not args.no_confidence_filter, use_reprojection_filter=not args.no_reprojection_filter,
-        sampling=args.sampling, samples_per_reference=args.samples, multiview_refine=not args.no_multiview,
+        sampling=args.sampling, samples_per_reference=args.samples, multiview_refine=args.multiview,
         fit_sh=not args.no_sh, sh_rest_mode=args.sh_rest_mode, scale_k=args.scale_k, device=args.device,
         seed=args.seed,
     )

@@ -30,9 +30,10 @@ class InitConfig:
             is a reference when there are fewer.
         num_neighbours: J nearest neighbours matched per reference (paper: 2).
         neighbour_distance: "scale_aware" (viewing-direction angle in radians plus
-            camera-centre distance / scene radius; measured better, see
-            docs/performance.md) or "frobenius" (the paper's: Euclidean distance of
-            flattened world-to-camera matrices).
+            camera-centre distance / scene radius; invariant to the world's scale and
+            measured to cover more of the surface, see docs/performance.md) or
+            "frobenius" (the paper's: Euclidean distance of flattened world-to-camera
+            matrices, whose behaviour changes with the units of the scene).
     Matching:
         matcher: "pixelmap_dis" (offline default), "dis", "roma" or "pointcloud".
         match_max_side: working resolution of the matcher (longest side, px);
@@ -46,7 +47,10 @@ class InitConfig:
         use_confidence_filter, use_reprojection_filter, sampling: ablation switches
             ("uniform" = the paper, "confidence" = proportional to confidence).
         samples_per_reference: M (paper 20k).
-        multiview_refine: re-solve points matched in several neighbours over all views.
+        multiview_refine: re-solve points that pass in several neighbours over all their
+            views (DLT + Gauss-Newton on the pixel error). Off by default: on generated
+            scenes it did not improve accuracy (94.5 % vs 94.7 % of points within 0.5 %
+            of the extent) and cost ~20 % more time (docs/performance.md).
     Per-point parameters:
         fit_sh: least-squares SH fit (else only DC); sh_degree: 3.
         sh_rest_mode: "residual" (DC from the reference pixel, higher bands fitted by

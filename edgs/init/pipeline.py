@@ -104,8 +104,9 @@ def triangulate_reference(ref_cam: Camera, nb_cams: list[Camera], matches: list)
         uv_j = warp.reshape(-1, 2).astype(np.float64)
         c = confidence.reshape(-1)
         X = triangulate_pair(ref_cam.projection, ref_cam.K, cam.projection, cam.K, uv_ref, uv_j)
+        # reprojection_error is inf behind a camera (and NaN points give NaN): finite = usable
         e = np.maximum(reprojection_error(ref_cam.projection, X, uv_ref), reprojection_error(cam.projection, X, uv_j))
-        ok = np.all(np.isfinite(X), 1) & in_front(ref_cam.projection, X) & in_front(cam.projection, X) & (c > 0)
+        ok = np.isfinite(e) & (c > 0)
         pts.append(X), err.append(e), usable.append(ok), conf.append(c), uv_nb.append(uv_j)
     return {"uv_ref": uv_ref, "points": np.stack(pts), "error": np.stack(err), "usable": np.stack(usable),
             "confidence": np.stack(conf), "uv_nb": np.stack(uv_nb)}

@@ -56,6 +56,9 @@ def triangulate_views(
 ) -> np.ndarray:
     """Linear (DLT) triangulation of N points seen in V views.
 
+    Solves the conditioned, row-normalised equations A [X, 1]^T = 0 in least squares
+    (3x3 normal equations, closed form), then maps back to world coordinates.
+
     Args:
         projections: (V, 3, 4) pixel projection matrices K [R | t].
         intrinsics: (V, 3, 3) the K of each view (for conditioning only).
@@ -63,27 +66,32 @@ def triangulate_views(
         weights: (N, V) 0/1 (or soft) view weights; None = all views. Points need
             two views with non-zero weight.
     Returns:
-        (N, 3) float64 world points; NaN where the solution is at infinity or not finite.
+        (N, 3) float64 world points; NaN where the rays are (nearly) parallel.
     """
     projections = np.asarray(projections, np.float64)
     uv = np.asarray(uv, np.float64)
     n, nv = uv.shape[:2]
-    if weights is None:
-        weights = np.ones((n, nv))
-    weights = np.asarray(weights, np.float64)
     Pc, uvc, H = _conditioned(projections, np.asarray(intrinsics, np.float64), uv)
-    normal = np.zeros((n, 4, 4))
-    for v in range(nv):
-        for coord in range(2):
-            rows = uvc[:, v, coord, None] * Pc[v, 2][None] - Pc[v, coord][None]  # (N, 4)
-            rows /= np.linalg.norm(rows, axis=1, keepdims=True) + 1e-300
-            rows *= np.sqrt(weights[:, v])[:, None]
-            normal += rows[:, :, None] * rows[:, None, :]
-    _, vecs = np.linalg.eigh(normal)
-    X = vecs[:, :, 0] @ H.T  # back to world homogeneous
+    # rows (N, V, 2, 4): u * P[2] - P[0], v * P[2] - P[1]
+    rows = uvc[:, :, :, None] * Pc[None, :, 2:3, :] - Pc[None, :, :2, :]
+    rows /= np.linalg.norm(rows, axis=-1, keepdims=True) + 1e-300
+    if weights is not None:
+        rows *= np.sqrt(np.asarray(weights, np.float64))[:, :, None, None]
+    rows = rows.reshape(n, 2 * nv, 4)
+    M = rows.transpose(0, 2, 1) @ rows
+    A, b = M[:, :3, :3], -M[:, :3, 3]
+    # closed-form 3x3 solve (Cramer / adjugate), vectorised
+    c0 = np.cross(A[:, 1], A[:, 2])
+    c1 = np.cross(A[:, 2], A[:, 0])
+    c2 = np.cross(A[:, 0], A[:, 1])
+    det = (A[:, 0] * c0).sum(1)
+    adj = np.stack([c0, c1, c2], axis=2)  # inverse = adj / det (A symmetric)
     with np.errstate(divide="ignore", invalid="ignore"):
-        points = X[:, :3] / X[:, 3:4]
-    bad = ~np.all(np.isfinite(points), axis=1) | (np.abs(X[:, 3]) < 1e-12 * np.abs(X[:, :3]).max(1))
+        x = (adj @ b[:, :, None])[:, :, 0] / det[:, None]
+    scale = (A[:, 0, 0] + A[:, 1, 1] + A[:, 2, 2]) ** 3
+    bad = ~(np.abs(det) > 1e-15 * scale) | ~np.all(np.isfinite(x), axis=1)
+    with np.errstate(invalid="ignore", over="ignore"):
+        points = x @ H[:3, :3].T + H[:3, 3]
     points[bad] = np.nan
     return points
 

@@ -124,7 +124,8 @@ class _Project(torch.autograd.Function):
                                          ptr(colors))
         else:
             means2d.zero_(), depths.zero_(), conics.zero_(), opac_eff.zero_()
-        ctx.save_for_backward(means_c, quats_c, scales_c, opac_c, view_c, Ks_c, radii, *( [sh_c] if sh_c is not None else []))
+        saved = [means_c, quats_c, scales_c, opac_c, view_c, Ks_c, radii] + ([sh_c] if sh_c is not None else [])
+        ctx.save_for_backward(*saved)
         ctx.args = args
         ctx.has_sh = sh is not None
         ctx.mark_non_differentiable(radii)

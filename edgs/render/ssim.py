@@ -48,6 +48,15 @@ def ssim_conv2d(img1: torch.Tensor, img2: torch.Tensor) -> torch.Tensor:
     return ssim_map.mean()
 
 
+PARALLEL_MIN_VALUES = 4_000_000  # below this, one thread: waking a second OpenMP thread (PASSIVE
+# wait policy) costs more than it saves on a shared machine (measured: 512x384x3 took 30 ms on one
+# thread, 100 ms on two under load)
+
+
+def _threads(n_values: int) -> int:
+    return cpu.n_threads() if n_values >= PARALLEL_MIN_VALUES else 1
+
+
 class _FusedSSIM(torch.autograd.Function):
     @staticmethod
     def forward(ctx, img1, img2):
@@ -60,7 +69,7 @@ class _FusedSSIM(torch.autograd.Function):
         partials = torch.empty(3 * n, dtype=dtype)
         scratch = torch.empty(5 * n, dtype=dtype)
         total = cpu.kernel("ssim_fwd", dtype)(P, H, W, cpu.ptr(x), cpu.ptr(y), cpu.ptr(partials), cpu.ptr(scratch),
-                                              cpu.n_threads())
+                                              _threads(n))
         ctx.save_for_backward(x, y, partials)
         ctx.dims = (P, H, W)
         return torch.tensor(total / n, dtype=dtype)
@@ -74,7 +83,7 @@ class _FusedSSIM(torch.autograd.Function):
         grad = torch.empty_like(x)
         scale = float(grad_out) / n
         cpu.kernel("ssim_bwd", x.dtype)(P, H, W, cpu.ptr(x), cpu.ptr(y), cpu.ptr(partials), scale, cpu.ptr(scratch),
-                                        cpu.ptr(grad), cpu.n_threads())
+                                        cpu.ptr(grad), _threads(n))
         return grad, None
 
 

@@ -53,7 +53,7 @@ void project_fwd(int N, int C, const T* means, const T* quats, const T* scales, 
     std::vector<Camera<T>> cams(C);
     for (int c = 0; c < C; ++c) cams[c].load(viewmats + 16 * c, Ks + 9 * c, width, height);
     const int nb = (sh_degree + 1) * (sh_degree + 1);
-#pragma omp parallel for schedule(static, 256) num_threads(nthreads)
+#pragma omp parallel for schedule(dynamic, 512) num_threads(nthreads)
     for (int64_t g = 0; g < N; ++g) {
         Projected<T> o;
         for (int c = 0; c < C; ++c) {
@@ -102,7 +102,7 @@ void project_bwd(int N, int C, const T* means, const T* quats, const T* scales, 
     std::vector<Camera<T>> cams(C);
     for (int c = 0; c < C; ++c) cams[c].load(viewmats + 16 * c, Ks + 9 * c, width, height);
     const int nb = (sh_degree + 1) * (sh_degree + 1);
-#pragma omp parallel for schedule(static, 256) num_threads(nthreads)
+#pragma omp parallel for schedule(dynamic, 512) num_threads(nthreads)
     for (int64_t g = 0; g < N; ++g) {
         T gm[3] = {0, 0, 0}, gq[4] = {0, 0, 0, 0}, gs[3] = {0, 0, 0}, go = 0;
         Projected<T> o;
@@ -295,6 +295,64 @@ inline int entry_camera(const int32_t* camera_ids, int64_t e, int64_t n_dense) {
     return camera_ids ? camera_ids[e] : (int)(e / n_dense);
 }
 
+// Visible entries sorted by (camera, depth, index) into order; returns their number.
+// float: stable LSD radix sort on order-preserving depth bits (3 passes of 11 bits), then a stable
+// counting pass on the camera; double: std::sort on (camera, depth, index) so that depths closer
+// than a float's precision keep their exact order.
+inline uint32_t float_order_bits(float d) {
+    uint32_t bits;
+    std::memcpy(&bits, &d, sizeof(bits));
+    return (bits & 0x80000000u) ? ~bits : (bits | 0x80000000u);
+}
+
+template <typename T>
+int64_t sort_visible(const TileGrid& grid, int64_t M, int64_t n_dense, const int32_t* camera_ids, const T* means2d,
+                     const int32_t* radii, const T* depths, int C, int32_t* order) {
+    std::vector<int32_t> vis;
+    vis.reserve(M);
+    for (int64_t e = 0; e < M; ++e) {
+        int x0, x1, y0, y1;
+        if (tile_rect(grid, means2d, radii, e, x0, x1, y0, y1)) vis.push_back((int32_t)e);
+    }
+    const int64_t n = (int64_t)vis.size();
+    if (sizeof(T) == sizeof(double)) {
+        std::sort(vis.begin(), vis.end(), [=](int32_t a, int32_t b) {
+            const int ca = entry_camera(camera_ids, a, n_dense), cb = entry_camera(camera_ids, b, n_dense);
+            if (ca != cb) return ca < cb;
+            return depths[a] < depths[b] || (depths[a] == depths[b] && a < b);
+        });
+        std::copy(vis.begin(), vis.end(), order);
+        return n;
+    }
+    std::vector<uint32_t> key(n), key2(n);
+    std::vector<int32_t> tmp(n);
+    for (int64_t i = 0; i < n; ++i) key[i] = float_order_bits((float)depths[vis[i]]);
+    int32_t* src = vis.data();
+    int32_t* dst = tmp.data();
+    for (int shift = 0; shift < 32; shift += 11) {
+        const int bins = 1 << 11;
+        std::vector<int64_t> count(bins + 1, 0);
+        for (int64_t i = 0; i < n; ++i) count[((key[i] >> shift) & (bins - 1)) + 1]++;
+        for (int b = 0; b < bins; ++b) count[b + 1] += count[b];
+        for (int64_t i = 0; i < n; ++i) {
+            const int64_t at = count[(key[i] >> shift) & (bins - 1)]++;
+            dst[at] = src[i];
+            key2[at] = key[i];
+        }
+        std::swap(src, dst);
+        key.swap(key2);
+    }
+    if (C > 1) {  // stable by camera
+        std::vector<int64_t> count(C + 1, 0);
+        for (int64_t i = 0; i < n; ++i) count[entry_camera(camera_ids, src[i], n_dense) + 1]++;
+        for (int c = 0; c < C; ++c) count[c + 1] += count[c];
+        for (int64_t i = 0; i < n; ++i) dst[count[entry_camera(camera_ids, src[i], n_dense)]++] = src[i];
+        std::swap(src, dst);
+    }
+    std::copy(src, src + n, order);
+    return n;
+}
+
 // Pass 1: visible entries sorted by (camera, depth, index) into order[0..n_vis), per-entry counts of
 // the tiles their ellipse reaches, exclusive prefix sums in pos[0..M]. Returns the number of
 // intersections. Parallel over entries (each writes its own slot).
@@ -303,28 +361,8 @@ int64_t bin_count(int64_t M, int64_t n_dense, const int32_t* camera_ids, const T
                   const T* conics, const T* opacities, const T* depths, int C, int width, int height, int nthreads,
                   int32_t* order, int64_t* pos, uint64_t* hit_masks) {
     TileGrid grid{width, height, (width + TILE - 1) / TILE, (height + TILE - 1) / TILE};
-    // sort by (camera, depth, index): a strict total order, so the result is unique
-    struct Key {
-        int32_t camera;
-        T depth;
-        int32_t entry;
-        bool operator<(const Key& o) const {
-            if (camera != o.camera) return camera < o.camera;
-            if (depth != o.depth) return depth < o.depth;
-            return entry < o.entry;
-        }
-    };
-    std::vector<Key> keyed;
-    keyed.reserve(M);
-    for (int64_t e = 0; e < M; ++e) {
-        int x0, x1, y0, y1;
-        if (!tile_rect(grid, means2d, radii, e, x0, x1, y0, y1)) continue;
-        keyed.push_back(Key{entry_camera(camera_ids, e, n_dense), depths[e], (int32_t)e});
-    }
-    std::sort(keyed.begin(), keyed.end());
-    const int64_t n_vis = (int64_t)keyed.size();
-    for (int64_t i = 0; i < n_vis; ++i) order[i] = keyed[i].entry;
-#pragma omp parallel for schedule(static, 1024) num_threads(nthreads)
+    const int64_t n_vis = sort_visible(grid, M, n_dense, camera_ids, means2d, radii, depths, C, order);
+#pragma omp parallel for schedule(dynamic, 1024) num_threads(nthreads)
     for (int64_t i = 0; i < n_vis; ++i) {
         const int32_t e = order[i];
         int x0, x1, y0, y1;
@@ -357,7 +395,7 @@ void bin_fill(int64_t M, int64_t n_dense, const int32_t* camera_ids, const T* me
     TileGrid grid{width, height, (width + TILE - 1) / TILE, (height + TILE - 1) / TILE};
     const int64_t total = pos[M];  // order[i] is meaningful only where pos[i + 1] > pos[i]
     std::vector<int32_t> pair_tile(total);
-#pragma omp parallel for schedule(static, 1024) num_threads(nthreads)
+#pragma omp parallel for schedule(dynamic, 1024) num_threads(nthreads)
     for (int64_t i = 0; i < M; ++i) {
         if (pos[i + 1] == pos[i]) continue;
         const int32_t e = order[i];
@@ -414,27 +452,6 @@ inline bool pixel_box(const RasterArgs<T>& a, int32_t e, int tx0, int tx1, int t
     return bx1 > bx0 && by1 > by0;
 }
 
-// Pixels [x0, x1) of row dy (= mean_y - pixel centre y) where sigma <= limit, clipped to [bx0, bx1):
-// the exact ellipse span of the quadratic plus one pixel each side (a superset, so per-pixel tests decide).
-template <typename T>
-inline bool row_span(T mx, T ca, T cb, T cc, double limit, T dy, int bx0, int bx1, int& x0, int& x1) {
-    const double a = ca, b = cb, c = cc, y = dy;
-    // 0.5 a dx^2 + b y dx + 0.5 c y^2 - limit <= 0
-    const double disc = b * b * y * y - a * (c * y * y - 2 * limit);
-    if (!(disc >= 0) || !(a > 0)) {
-        if (a > 0) return false;
-        x0 = bx0, x1 = bx1;  // degenerate conic: fall back to the box
-        return x1 > x0;
-    }
-    const double s = std::sqrt(disc);
-    const double lo = (-b * y - s) / a, hi = (-b * y + s) / a;  // dx range
-    // dx = mx - (px + 0.5)  ->  px in [mx - 0.5 - hi, mx - 0.5 - lo]
-    const double pmin = (double)mx - 0.5 - hi, pmax = (double)mx - 0.5 - lo;
-    x0 = (int)std::max((double)bx0, std::floor(pmin) - 1);
-    x1 = (int)std::min((double)bx1, std::floor(pmax) + 2);
-    return x1 > x0;
-}
-
 // Tile geometry shared by the forward and backward kernels.
 struct TileBox {
     int c, tx0, ty0, tx1, ty1;
@@ -451,6 +468,49 @@ inline TileBox tile_box(int width, int height, int64_t tile) {
     b.tx1 = std::min(b.tx0 + TILE, width);
     b.ty1 = std::min(b.ty0 + TILE, height);
     return b;
+}
+
+// Spans of all rows of a tile at once (vectorised): for tile row r (pixel row ty0 + r) the pixels
+// [x0, x1) where sigma <= limit can hold, from the ellipse's quadratic plus one pixel each side,
+// clipped to the box [bx0, bx1); rows r outside [by0 - ty0, by1 - ty0) or without pixels get x0 >= x1.
+template <typename T>
+inline void tile_row_spans(T mx, T my, T ca, T cb, T cc, double limit, int ty0, int bx0, int bx1, int by0, int by1,
+                           int* x0, int* x1) {
+    const double a = ca, b = cb, c = cc;
+    if (!(a > 0)) {  // degenerate conic: the whole box
+        for (int r = 0; r < TILE; ++r) {
+            const bool in = ty0 + r >= by0 && ty0 + r < by1;
+            x0[r] = bx0;
+            x1[r] = in ? bx1 : bx0;
+        }
+        return;
+    }
+    const double k1 = b * b - a * c, k2 = 2 * a * limit, inv_a = 1 / a;
+    const double base = (double)mx - 0.5;
+    alignas(64) double lo[TILE], hi[TILE];
+#pragma omp simd
+    for (int r = 0; r < TILE; ++r) {
+        const double y = (double)(my - ((T)(ty0 + r) + (T)0.5));
+        const double disc = k1 * y * y + k2;
+        const double sq = std::sqrt(disc > 0 ? disc : 0.0);
+        lo[r] = disc >= 0 ? std::floor(base - (-b * y + sq) * inv_a) - 1 : 1e9;
+        hi[r] = disc >= 0 ? std::floor(base - (-b * y - sq) * inv_a) + 2 : -1e9;
+    }
+    for (int r = 0; r < TILE; ++r) {
+        const bool in = ty0 + r >= by0 && ty0 + r < by1;
+        const double l = std::max((double)bx0, lo[r]), h = std::min((double)bx1, hi[r]);
+        x0[r] = (int)l;
+        x1[r] = (in && h > l) ? (int)h : (int)l;
+    }
+}
+
+// Sum of 16 lanes as a fixed pairwise tree (vectorises; the same order on every run).
+template <typename T> inline T lane_sum(const T* v) {
+    T h[8];
+    for (int j = 0; j < 8; ++j) h[j] = v[j] + v[j + 8];
+    T q[4];
+    for (int j = 0; j < 4; ++j) q[j] = h[j] + h[j + 4];
+    return (q[0] + q[2]) + (q[1] + q[3]);
 }
 
 // One row of an entry's footprint in the forward pass: W lanes from lane `base`, masked to [lo, hi).
@@ -567,13 +627,13 @@ void raster_fwd_tile(const RasterArgs<T>& a, int64_t tile, T* out_colors, T* out
         int rows_y[TILE];
         T rows_lo[TILE], rows_hi[TILE];
         int nrows = 0;
-        for (int py = by0; py < by1; ++py) {
-            const T dy = my - ((T)py + (T)0.5);
-            int xa, xb;
-            if (!row_span(mx, ca, cb, cc, limit, dy, bx0, bx1, xa, xb)) continue;
-            rows_y[nrows] = py - ty0;
-            rows_lo[nrows] = (T)(xa - tx0);
-            rows_hi[nrows] = (T)(xb - tx0);
+        int span0[TILE], span1[TILE];
+        tile_row_spans(mx, my, ca, cb, cc, limit, ty0, bx0, bx1, by0, by1, span0, span1);
+        for (int r = 0; r < TILE; ++r) {
+            if (span1[r] <= span0[r]) continue;
+            rows_y[nrows] = r;
+            rows_lo[nrows] = (T)(span0[r] - tx0);
+            rows_hi[nrows] = (T)(span1[r] - tx0);
             ++nrows;
         }
         if (nrows == 0) continue;
@@ -689,14 +749,13 @@ void raster_bwd_tile(const RasterArgs<T>& a, int64_t tile, const T* v_colors, co
         int rows_y[TILE];
         T rows_lo[TILE], rows_hi[TILE];
         int nrows = 0;
-        for (int py = by0; py < by1; ++py) {
-            if (k >= row_max_last[py - ty0]) continue;
-            const T dy = my - ((T)py + (T)0.5);
-            int xa, xb;
-            if (!row_span(mx, ca, cb, cc, limit, dy, bx0, bx1, xa, xb)) continue;
-            rows_y[nrows] = py - ty0;
-            rows_lo[nrows] = (T)(xa - tx0);
-            rows_hi[nrows] = (T)(xb - tx0);
+        int span0[TILE], span1[TILE];
+        tile_row_spans(mx, my, ca, cb, cc, limit, ty0, bx0, bx1, by0, by1, span0, span1);
+        for (int r = 0; r < TILE; ++r) {
+            if (span1[r] <= span0[r] || k >= row_max_last[r]) continue;
+            rows_y[nrows] = r;
+            rows_lo[nrows] = (T)(span0[r] - tx0);
+            rows_hi[nrows] = (T)(span1[r] - tx0);
             ++nrows;
         }
         const bool any = nrows > 0;
@@ -724,26 +783,16 @@ void raster_bwd_tile(const RasterArgs<T>& a, int64_t tile, const T* v_colors, co
             }
         }
         if (!any) continue;
-        T s[8] = {0, 0, 0, 0, 0, 0, 0, 0};
-        for (int j = 0; j < TILE; ++j) {
-            s[0] += l_mx[j];
-            s[1] += l_my[j];
-            s[2] += l_a[j];
-            s[3] += l_b[j];
-            s[4] += l_c[j];
-            s[5] += l_o[j];
-            s[6] += l_ax[j];
-            s[7] += l_ay[j];
-        }
-        for (int q = 0; q < 6; ++q) out[q] = s[q];
-        for (int d = 0; d < D; ++d) {
-            T sc = 0;
-            for (int j = 0; j < TILE; ++j) sc += l_col[d * TILE + j];
-            out[6 + d] = sc;
-        }
+        out[0] = lane_sum(l_mx);
+        out[1] = lane_sum(l_my);
+        out[2] = lane_sum(l_a);
+        out[3] = lane_sum(l_b);
+        out[4] = lane_sum(l_c);
+        out[5] = lane_sum(l_o);
+        for (int d = 0; d < D; ++d) out[6 + d] = lane_sum(l_col + d * TILE);
         if (absgrad) {
-            out[6 + D] = s[6];
-            out[7 + D] = s[7];
+            out[6 + D] = lane_sum(l_ax);
+            out[7 + D] = lane_sum(l_ay);
         }
     }
 }

@@ -59,7 +59,7 @@ double ssim_fwd(int P, int H, int W, const T* img1, const T* img2, T* partials, 
 #pragma omp parallel num_threads(nthreads)
     {
         std::vector<T> padded(W + 2 * R), prod(W);
-#pragma omp for schedule(static)
+#pragma omp for schedule(dynamic, 8)
         for (int64_t r = 0; r < rows; ++r) {
             const T* x = img1 + r * W;
             const T* y = img2 + r * W;
@@ -78,7 +78,7 @@ double ssim_fwd(int P, int H, int W, const T* img1, const T* img2, T* partials, 
 #pragma omp parallel num_threads(nthreads)
     {
         std::vector<T> f(5 * (size_t)W);
-#pragma omp for schedule(static)
+#pragma omp for schedule(dynamic, 8)
         for (int64_t r = 0; r < rows; ++r) {
             const int64_t plane = r / H;
             const int y = (int)(r % H);
@@ -120,14 +120,14 @@ void ssim_bwd(int P, int H, int W, const T* img1, const T* img2, const T* partia
 #pragma omp parallel num_threads(nthreads)
     {
         std::vector<T> padded(W + 2 * R);
-#pragma omp for schedule(static)
+#pragma omp for schedule(dynamic, 8)
         for (int64_t r = 0; r < rows; ++r)
             for (int m = 0; m < 3; ++m) hfilter(partials + m * n + r * W, W, g, padded.data(), scratch + m * n + r * W);
     }
 #pragma omp parallel num_threads(nthreads)
     {
         std::vector<T> f(3 * (size_t)W);
-#pragma omp for schedule(static)
+#pragma omp for schedule(dynamic, 8)
         for (int64_t r = 0; r < rows; ++r) {
             const int64_t plane = r / H;
             const int y = (int)(r % H);
