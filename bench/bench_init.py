@@ -117,10 +117,14 @@ def cmd_speed(args) -> None:
     scene, _, render_s = make(args.views, args.size)
     rss_before = peak_rss_gb()
     cfg = InitConfig(num_neighbours=2, samples_per_reference=args.samples)
+    cpu0 = time.process_time()
     res = initialize(scene, cfg, progress=True)
+    cpu = time.process_time() - cpu0
+    load = open("/proc/loadavg").read().split()[:3]
     out = {"bench": "speed", "views": args.views, "size": args.size, "train_views": len(scene.train_ids),
            "references": len(res.info["references"]), "pairs_matched": res.info["pairs_matched"],
            "gaussians": len(res.gaussians), "seconds": {k: round(v, 2) for k, v in res.seconds.items()},
+           "process_cpu_seconds": round(cpu, 1), "loadavg_1_5_15_after": load,
            "render_seconds_untimed": round(render_s, 1), "peak_rss_gb_before_init": round(rss_before, 2),
            "peak_rss_gb": round(peak_rss_gb(), 2)}
     print(json.dumps(out), flush=True)

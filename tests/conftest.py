@@ -1,6 +1,8 @@
 """Shared fixtures: a small generated scene on disk (all formats) and the ../shared scenes."""
 from __future__ import annotations
 
+import edgs  # noqa: F401  (sets OMP_WAIT_POLICY=PASSIVE before any test module imports torch)
+
 from dataclasses import dataclass
 from pathlib import Path
 

@@ -88,5 +88,5 @@ def test_fused_ssim_loss_equals_ours_when_present():
     (g_ours,) = torch.autograd.grad(ours, x)
     fused = losses.d_ssim(x, y, use_fused=True)
     (g_fused,) = torch.autograd.grad(fused, x)
-    assert abs(float(ours) - float(fused)) < 1e-5
+    assert abs(float(ours.detach()) - float(fused.detach())) < 1e-5
     assert torch.allclose(g_ours, g_fused, atol=1e-7)

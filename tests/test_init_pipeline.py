@@ -201,5 +201,5 @@ def test_point_cloud_instead_of_matching(generated, tmp_path):
         _, z = cam.project(X)
         seen = np.where(vis, np.minimum(seen, z / cam.fx), seen)
     ok = np.isfinite(seen)
-    ratio = torch.exp(g.log_scales[:, 0]).numpy()[ok] / seen[ok]
+    ratio = torch.exp(g.log_scales[:, 0]).numpy()[ok] / (InitConfig().scale_k * seen[ok])
     assert np.median(np.abs(ratio - 1)) < 1e-3 and (np.abs(ratio - 1) < 0.05).mean() > 0.9

@@ -89,7 +89,7 @@ def test_ply_round_trip_world_frame(tiny_scene, tmp_path):
     assert float((a - b).abs().max()) < 2e-3
 
 
-@pytest.mark.parametrize("strategy", ["mcmc", "3dgs"])
+@pytest.mark.parametrize("strategy", ["mcmc", "3dgs", "none"])
 def test_resume_equals_uninterrupted_run(tiny_scene, tmp_path, strategy):
     over = {"steps": 24, "random_background": True, "checkpoint_every": 0,
             "strategy": {"name": strategy,
@@ -107,7 +107,7 @@ def test_resume_equals_uninterrupted_run(tiny_scene, tmp_path, strategy):
     for name, p in full.params.items():
         q = resumed.params[name]
         assert p.shape == q.shape, name
-        assert torch.allclose(p, q, atol=1e-6, rtol=0), (name, float((p - q).abs().max()))
+        assert torch.equal(p, q), (name, float((p - q).abs().max()))  # bit-identical
 
 
 def test_strategy_none_only_shrinks(tiny_scene, tmp_path):

@@ -4,14 +4,13 @@ from __future__ import annotations
 import json
 import math
 
-import numpy as np
 import pytest
 import torch
 
 from edgs.errors import EdgsError
 from edgs.io.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
 from edgs.train import schedules, strategies
-from edgs.train.config import TrainConfig, load_config, merge, save_config
+from edgs.train.config import TrainConfig, from_dict, load_config, merge, save_config, to_dict
 
 
 # -- schedules ----------------------------------------------------------------------
@@ -147,6 +146,7 @@ def test_config_round_trip(tmp_path, suffix):
     save_config(cfg, tmp_path / f"c{suffix}")
     back = load_config(tmp_path / f"c{suffix}")
     assert back == cfg and back.strategy.mcmc.cap_max == 77 and back.init.edgs == {"num_refs": 3}
+    assert from_dict(TrainConfig, to_dict(cfg)) == cfg
 
 
 def test_config_rejects_unknown_keys(tmp_path):

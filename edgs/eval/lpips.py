@@ -24,7 +24,6 @@ from pathlib import Path
 
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
 
 BACKBONE_FILE = "vgg16-397923af.pth"
 HEADS_FILE = "vgg.pth"

@@ -91,21 +91,30 @@ def pixel_centres(camera: Camera) -> np.ndarray:
     return np.stack([gx.ravel(), gy.ravel()], axis=1)
 
 
-def triangulate_reference(ref_cam: Camera, nb_cams: list[Camera], matches: list) -> dict:
-    """Pairwise DLT of every reference pixel with each neighbour.
+def triangulate_reference(ref_cam: Camera, nb_cams: list[Camera], matches: list, min_confidence: float = 0.0) -> dict:
+    """Pairwise DLT of the reference pixels with each neighbour.
 
+    Only pixels with confidence > min_confidence are triangulated (the others could not
+    pass the confidence test; they get NaN points and infinite errors).
     Returns arrays over (J, H*W): points (J, K, 3), error (max of both views, px),
     usable (finite, in front of both cameras, match inside the neighbour), confidence,
     and uv_nb (J, K, 2) matched coordinates.
     """
     uv_ref = pixel_centres(ref_cam)
+    k = len(uv_ref)
     pts, err, usable, conf, uv_nb = [], [], [], [], []
     for cam, (warp, confidence) in zip(nb_cams, matches):
         uv_j = warp.reshape(-1, 2).astype(np.float64)
         c = confidence.reshape(-1)
-        X = triangulate_pair(ref_cam.projection, ref_cam.K, cam.projection, cam.K, uv_ref, uv_j)
-        # reprojection_error is inf behind a camera (and NaN points give NaN): finite = usable
-        e = np.maximum(reprojection_error(ref_cam.projection, X, uv_ref), reprojection_error(cam.projection, X, uv_j))
+        todo = np.flatnonzero(c > min_confidence)
+        X = np.full((k, 3), np.nan)
+        e = np.full(k, np.inf)
+        if len(todo):
+            Xt = triangulate_pair(ref_cam.projection, ref_cam.K, cam.projection, cam.K, uv_ref[todo], uv_j[todo])
+            # reprojection_error is inf behind a camera (and NaN for NaN points): finite = usable
+            e[todo] = np.maximum(reprojection_error(ref_cam.projection, Xt, uv_ref[todo]),
+                                 reprojection_error(cam.projection, Xt, uv_j[todo]))
+            X[todo] = Xt
         ok = np.isfinite(e) & (c > 0)
         pts.append(X), err.append(e), usable.append(ok), conf.append(c), uv_nb.append(uv_j)
     return {"uv_ref": uv_ref, "points": np.stack(pts), "error": np.stack(err), "usable": np.stack(usable),
@@ -182,7 +191,8 @@ def process_reference(scene: Scene, ref: int, neighbours: list[int], matches: li
     nb_cams = [scene.cameras[j] for j in neighbours]
     tau_proj = config.reprojection_threshold_px(ref_cam.width, ref_cam.height)
     with timer.stage("triangulation"):
-        tri = triangulate_reference(ref_cam, nb_cams, matches)
+        min_conf = config.tau_corr if config.use_confidence_filter else 0.0
+        tri = triangulate_reference(ref_cam, nb_cams, matches, min_conf)
     with timer.stage("sampling"):
         passes = pass_mask(tri["confidence"], tri["error"], tri["usable"], config.tau_corr, tau_proj,
                            config.use_confidence_filter, config.use_reprojection_filter)

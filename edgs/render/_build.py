@@ -92,9 +92,15 @@ def load() -> ctypes.CDLL | None:
         compiler = _compiler()
         if compiler is None:
             raise RuntimeError("no C++ compiler found (install g++ or set $CXX)")
-        target = cache_dir() / build_key(compiler) / LIB_NAME
+        key = build_key(compiler)
+        target = cache_dir() / key / LIB_NAME
         if not target.exists():
-            _build(compiler, target)
+            try:
+                _build(compiler, target)
+            except OSError:  # cache not writable: build under the temporary directory instead
+                target = Path(tempfile.gettempdir()) / f"edgs-kernels-{os.getuid()}" / key / LIB_NAME
+                if not target.exists():
+                    _build(compiler, target)
         _state["lib"] = ctypes.CDLL(str(target))
     except Exception as exc:  # noqa: BLE001 - any failure means "use the fallback"
         _state["error"] = f"{type(exc).__name__}: {exc}"

@@ -311,7 +311,7 @@ int64_t sort_visible(const TileGrid& grid, int64_t M, int64_t n_dense, const int
     std::vector<int32_t> vis;
     vis.reserve(M);
     for (int64_t e = 0; e < M; ++e) {
-        int x0, x1, y0, y1;
+        int x0 = 0, x1 = 0, y0 = 0, y1 = 0;
         if (tile_rect(grid, means2d, radii, e, x0, x1, y0, y1)) vis.push_back((int32_t)e);
     }
     const int64_t n = (int64_t)vis.size();
@@ -365,7 +365,7 @@ int64_t bin_count(int64_t M, int64_t n_dense, const int32_t* camera_ids, const T
 #pragma omp parallel for schedule(dynamic, 1024) num_threads(nthreads)
     for (int64_t i = 0; i < n_vis; ++i) {
         const int32_t e = order[i];
-        int x0, x1, y0, y1;
+        int x0 = 0, x1 = 0, y0 = 0, y1 = 0;
         tile_rect(grid, means2d, radii, e, x0, x1, y0, y1);
         const double limit = sigma_limit(opacities[e]);
         int64_t n = 0;
@@ -399,7 +399,7 @@ void bin_fill(int64_t M, int64_t n_dense, const int32_t* camera_ids, const T* me
     for (int64_t i = 0; i < M; ++i) {
         if (pos[i + 1] == pos[i]) continue;
         const int32_t e = order[i];
-        int x0, x1, y0, y1;
+        int x0 = 0, x1 = 0, y0 = 0, y1 = 0;
         tile_rect(grid, means2d, radii, e, x0, x1, y0, y1);
         const double limit = sigma_limit(opacities[e]);
         const int64_t base = entry_camera(camera_ids, e, n_dense) * grid.per_camera();
@@ -610,7 +610,6 @@ void raster_fwd_tile(const RasterArgs<T>& a, int64_t tile, T* out_colors, T* out
     for (int i = 0; i < D * TILE_PIX; ++i) acc[i] = 0;
     const int64_t start = a.tile_offsets[tile], end = a.tile_offsets[tile + 1];
     int n_done = 0;
-    const T alpha_min = (T)ALPHA_MIN, alpha_max = (T)0.999, t_min = (T)1e-4;
     for (int64_t i = start; i < end && n_done < npix; ++i) {
         const int32_t e = a.tile_list[i];
         int bx0, bx1, by0, by1;
@@ -728,7 +727,6 @@ void raster_bwd_tile(const RasterArgs<T>& a, int64_t tile, const T* v_colors, co
         for (int j = 0; j < TILE; ++j) m = std::max(m, (int)last[ry * TILE + j]);
         row_max_last[ry] = m;
     }
-    const T alpha_min = (T)ALPHA_MIN, alpha_max = (T)0.999;
     alignas(64) T l_mx[TILE], l_my[TILE], l_a[TILE], l_b[TILE], l_c[TILE], l_o[TILE], l_ax[TILE], l_ay[TILE];
     alignas(64) T l_col[DM * TILE];
     for (int64_t i = start + max_last - 1; i >= start; --i) {
