@@ -253,3 +253,16 @@ def test_edgs_init_beats_random_init_at_equal_steps(tmp_path):
         _, metrics = _run(cfg, scene)
         results[name] = metrics["test"]
     assert results["edgs"]["ssim"] > results["random"]["ssim"] + 0.04, results
+
+
+def test_demo_command_small(tmp_path, capsys):
+    """`edgs demo` wiring at a toy size (the real demo's timing is in docs/results.md)."""
+    from edgs.cli import main
+
+    rc = main(["demo", "--out", str(tmp_path / "demo"), "--views", "9", "--width", "48", "--height", "32",
+               "--steps", "20", "--init", "sfm", "--quiet"])
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "test PSNR" in out
+    metrics = json.loads((tmp_path / "demo" / "run" / "metrics.json").read_text())
+    assert metrics["steps"] == 20 and metrics["test"]["psnr"] > 5

@@ -16,7 +16,7 @@ def add_parser(subparsers) -> None:
         "bench", help="reproduce the paper's comparisons at CPU budgets",
         description="Run a benchmark suite; results are resumable JSON files, the report is markdown + PNG plots. "
                     f"Suites: {', '.join(SUITES)}; presets: {', '.join(PRESETS)} (quick: about 12 min on 2 CPU "
-                    "cores; full: every suite on lego, fern, dtu_scan24 at 2000 steps, about a day on 2 CPU cores "
+                    "cores; full: every suite on lego, fern, dtu_scan24 at 2000 steps, well over 3 h on 2 CPU cores "
                     "- `--list` estimates it from earlier runs).")
     p.add_argument("suite", help=f"one of {', '.join(list(PRESETS) + list(SUITES))}")
     p.add_argument("--scenes", nargs="+", default=None,

@@ -444,7 +444,7 @@ def write_report(path: str | Path, suites: list[Suite], store: ResultStore, scen
               "ADC/MCMC' uses 140/180 of the references and 8.5k/20k of the matches, as in Table ours_plus_adc.", ""]
     lines += ["How to reproduce (results are resumable; a finished configuration is never recomputed):", "",
               "```", "edgs bench quick   # ~12 min on 2 CPU cores: main configurations on generated + dtu_scan24",
-              "edgs bench full    # every suite on lego, fern, dtu_scan24 at 2000 steps (about a day on 2 CPU cores)",
+              "edgs bench full    # every suite on lego, fern, dtu_scan24 at 2000 steps (well over 3 h on 2 CPU cores)",
               "edgs bench SUITE --scenes lego,fern --budget full --steps N   # one suite, other budget",
               "edgs bench full --list   # the jobs and a time estimate from earlier runs", "```", ""]
     lines += ["## Automatic comparisons", ""]

@@ -117,7 +117,7 @@ BUDGETS: dict[str, Budget] = {
                     random_points=10_000, eval_every=25, convergence_views=3, motion_subset=1000,
                     motion_every=1),
     # every suite on lego, fern and dtu_scan24 at a few thousand steps: ~114 distinct runs, which is
-    # about a day on 2 slow CPU cores (0.2-0.5 s per step); `edgs bench full --list` estimates it.
+    # well over 3 h on 2 slow CPU cores (0.1-0.5 s per step); `edgs bench full --list` estimates it.
     "full": Budget(name="full", steps=2000, num_refs=24, matches_per_ref=3000, neighbours=2,
                    random_points=PAPER_RANDOM_POINTS // 5, eval_every=100, convergence_views=4, motion_subset=2000,
                    motion_every=10),

@@ -221,7 +221,8 @@ def process_reference(scene: Scene, ref: int, neighbours: list[int], matches: li
         scales = config.scale_k * depth / (0.5 * (ref_cam.fx + ref_cam.fy))
     stats = {"pixels": int(weights.size), "passing": int((weights > 0).sum()), "sampled": int(len(pix)),
              "multiview_refined": int(refined.sum())}
-    return ReferencePoints(ref, points, pix, ref_color, sh, scales, used.T, stats)
+    return ReferencePoints(ref, points, pix, ref_color.astype(np.float32), sh.astype(np.float32),
+                           scales.astype(np.float32), used.T, stats)
 
 
 class _MatchCache:
@@ -313,9 +314,10 @@ def assemble(parts: list[ReferencePoints], config: InitConfig) -> Gaussians:
     sh = np.concatenate([p.sh for p in parts])
     scales = np.concatenate([p.scales for p in parts])
     rgb = np.concatenate([p.colors for p in parts])
+    sh = torch.from_numpy(sh.astype(np.float32, copy=False))
     g = Gaussians.create(torch.from_numpy(means), torch.from_numpy(rgb).float(), torch.from_numpy(scales).float(),
-                         opacity=config.opacity, sh_degree=3, shN=torch.from_numpy(sh[:, 1:]).float())
-    g.sh0 = torch.from_numpy(sh[:, :1]).float().contiguous()
+                         opacity=config.opacity, sh_degree=3, shN=sh[:, 1:])
+    g.sh0 = sh[:, :1].contiguous()
     return g
 
 

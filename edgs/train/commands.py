@@ -8,7 +8,7 @@ from pathlib import Path
 from edgs.errors import EdgsError
 
 # The demo: small enough for <= 5 minutes on 2 slow CPU cores (measured in docs/results.md).
-DEMO = {"n_views": 24, "width": 128, "height": 96, "seed": 0, "steps": 800}
+DEMO = {"n_views": 24, "width": 128, "height": 96, "seed": 0, "steps": 2000}
 # EDGS init budget of the demo (the paper: up to 180 references x 20k samples)
 DEMO_INIT = {"num_references": 8, "samples_per_reference": 3000}
 
@@ -57,7 +57,7 @@ def add_parser(subparsers) -> None:
     e.add_argument("--device", default="auto")
     e.set_defaults(func=cmd_eval)
 
-    d = subparsers.add_parser("demo", help="generate a small scene, initialise, train, evaluate (~3-5 min CPU)")
+    d = subparsers.add_parser("demo", help="generate a small scene, initialise, train, evaluate (~1.5-3 min on 2 CPU cores)")
     d.add_argument("--out", required=True)
     d.add_argument("--init", default=None, help="edgs (default when available) | sfm | random")
     d.add_argument("--steps", type=int, default=DEMO["steps"])

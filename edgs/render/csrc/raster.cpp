@@ -541,7 +541,7 @@ inline void fwd_row(int base, int D_, T lo, T hi, T dy, T cdy, T op, int32_t k1,
 }
 
 // One row in the backward pass (see raster_bwd_tile).
-template <typename T, int DT, int W>
+template <typename T, int DT, int W, bool ABS>
 inline void bwd_row(int base, int D_, int r, T lo, T hi, T dy, T cdy, T bdy, T mx, T ca, T cb, T cc, T op,
                     int32_t k, const T* qa, const T* qb, const T* lane_x, const T* lane_j, const T* col, T* tr,
                     const T* tl, const int32_t* ls, const T* dC, T* behind, T* l_col, T* l_mx, T* l_my, T* l_a,
@@ -578,8 +578,10 @@ inline void bwd_row(int base, int D_, int r, T lo, T hi, T dy, T cdy, T bdy, T m
         const T gx = v_sigma * (ca * dx + bdy), gy = v_sigma * (cb * dx + cc * dy);
         l_mx[j] += gx;
         l_my[j] += gy;
-        l_ax[j] += std::abs(gx);
-        l_ay[j] += std::abs(gy);
+        if (ABS) {
+            l_ax[j] += std::abs(gx);
+            l_ay[j] += std::abs(gy);
+        }
     }
 }
 
@@ -771,14 +773,17 @@ void raster_bwd_tile(const RasterArgs<T>& a, int64_t tile, const T* v_colors, co
             const T* tl = tail + r;
             const int32_t* ls = last + r;
             const T cdy = (T)0.5 * cc * dy * dy, bdy = cb * dy;
-            if (hi - lo <= 8) {
-                const int base = std::min((int)lo, TILE - 8);
-                bwd_row<T, DT, 8>(base, D, r, lo, hi, dy, cdy, bdy, mx, ca, cb, cc, op, k, qa, qb, lane_x, lane_j, col,
-                                  tr, tl, ls, dC, behind, l_col, l_mx, l_my, l_a, l_b, l_c, l_o, l_ax, l_ay);
+            const bool narrow = hi - lo <= 8;
+            const int base = narrow ? std::min((int)lo, TILE - 8) : 0;
+#define EDGS_BWD_ROW(W, ABS)                                                                                    \
+    bwd_row<T, DT, W, ABS>(base, D, r, lo, hi, dy, cdy, bdy, mx, ca, cb, cc, op, k, qa, qb, lane_x, lane_j, col, tr, \
+                           tl, ls, dC, behind, l_col, l_mx, l_my, l_a, l_b, l_c, l_o, l_ax, l_ay)
+            if (narrow) {
+                if (absgrad) EDGS_BWD_ROW(8, true); else EDGS_BWD_ROW(8, false);
             } else {
-                bwd_row<T, DT, TILE>(0, D, r, lo, hi, dy, cdy, bdy, mx, ca, cb, cc, op, k, qa, qb, lane_x, lane_j,
-                                     col, tr, tl, ls, dC, behind, l_col, l_mx, l_my, l_a, l_b, l_c, l_o, l_ax, l_ay);
+                if (absgrad) EDGS_BWD_ROW(TILE, true); else EDGS_BWD_ROW(TILE, false);
             }
+#undef EDGS_BWD_ROW
         }
         if (!any) continue;
         out[0] = lane_sum(l_mx);
