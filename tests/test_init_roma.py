@@ -90,10 +90,16 @@ def test_output_conversion_to_edgs_pixels():
 
 
 @pytest.mark.skipif(importlib.util.find_spec("romatch") is None, reason="romatch not installed (optional extra)")
-def test_random_roma_model_runs_on_a_tiny_pair(tmp_path):
+def test_random_roma_model_runs_on_a_tiny_pair(monkeypatch):
     import romatch
+    from romatch.models.matcher import RegressionMatcher
+    from romatch.models.transformer import vit_large
 
-    model = romatch.roma_outdoor("cpu", weights={}, dinov2_weights={}, coarse_res=112, upsample_res=112,
+    # random weights: a DINOv2 state dict from a fresh ViT-L, RoMa's own heads left at init
+    dinov2 = vit_large(img_size=518, patch_size=14, init_values=1.0, ffn_layer="mlp", block_chunks=0).state_dict()
+    original = RegressionMatcher.load_state_dict
+    monkeypatch.setattr(RegressionMatcher, "load_state_dict", lambda self, sd, strict=True: original(self, sd, strict=False))
+    model = romatch.roma_outdoor("cpu", weights={}, dinov2_weights=dinov2, coarse_res=112, upsample_res=112,
                                  amp_dtype=torch.float32, use_custom_corr=False)
     warp, conf = RomaMatcher(model=model).match(np.random.rand(40, 56, 3), np.random.rand(40, 56, 3))
     assert warp.shape == (40, 56, 2) and np.all((conf >= 0) & (conf <= 1))

@@ -68,3 +68,24 @@ def test_masked_observations_are_ignored_and_dc_can_be_fixed():
         Y = sh_basis(dirs[i, :3], 3)
         ref = np.linalg.lstsq(Y[:, 1:], colors[i, :3] - 0.5 - Y[:, :1] * dc[i], rcond=None)[0]
         np.testing.assert_allclose(H[i, 1:], ref, atol=1e-9)
+
+
+def test_basis_agrees_with_the_renderer():
+    import pytest
+    import torch
+
+    try:
+        from edgs.render.reference import sh_colors_reference
+    except ImportError as exc:  # renderer not built
+        pytest.skip(f"renderer not available: {exc}")
+    rng = np.random.default_rng(4)
+    means = rng.normal(size=(64, 3))
+    coefs = rng.normal(0, 0.2, (64, 16, 3))
+    w2c = np.eye(4)
+    w2c[:3, 3] = [0.3, -0.2, 4.0]
+    centre = -w2c[:3, 3]
+    dirs = means - centre
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    ours = np.maximum(eval_sh(coefs, dirs), 0.0)
+    theirs = sh_colors_reference(torch.from_numpy(means), torch.from_numpy(coefs), torch.from_numpy(w2c)[None], 3)[0]
+    np.testing.assert_allclose(ours, theirs.numpy(), atol=1e-6)

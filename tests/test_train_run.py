@@ -229,6 +229,17 @@ def test_train_and_eval_commands(tmp_path, capsys):
     # world-frame re-render of the exported .ply scores the same as the training-time evaluation
     assert abs(again["test"]["psnr"] - metrics["test"]["psnr"]) < 0.05
     assert again["seconds"] == metrics["seconds"]
+    assert again["test"]["lpips"] is None and "lpips_reason" in again
+    # with (random) LPIPS weights supplied the metric becomes a number per view and on average
+    from test_eval_lpips import _write_random_weights
+
+    weights = tmp_path / "lpips"
+    weights.mkdir()
+    _write_random_weights(weights)
+    assert main(["eval", str(out), "--lpips-weights", str(weights)]) == 0
+    scored = json.loads((out / "metrics.json").read_text())
+    assert scored["test"]["lpips"] > 0 and "lpips_reason" not in scored
+    assert all(v["lpips"] > 0 for v in scored["per_view"])
     # --init sfm on a scene without sparse points: a clear message and exit code 2
     rc = main(["train", str(scene_dir / "blender"), "--out", str(tmp_path / "r2"), "--init", "sfm",
                "--steps", "5", "--quiet"])

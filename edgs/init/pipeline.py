@@ -288,7 +288,7 @@ def initialize(scene: Scene, config: InitConfig | None = None, progress: bool = 
 
         with timer.stage("assemble"):
             points, colors = load_point_cloud(config.point_cloud, config.point_cloud_max_points, config.seed)
-        parts, info = pointcloud_gaussians(scene, points, colors, config, timer)
+        parts, info = pointcloud_gaussians(scene, points, colors, config, timer, progress=progress)
         preview = None
     else:
         parts, info, preview = matched_gaussians(scene, config, progress, timer)
@@ -322,18 +322,20 @@ def assemble(parts: list[ReferencePoints], config: InitConfig) -> Gaussians:
 
 
 def pointcloud_gaussians(scene: Scene, points: np.ndarray, colors: np.ndarray, config: InitConfig,
-                         timer: _Timer, max_views: int = 8) -> tuple[list, dict]:
+                         timer: _Timer, max_views: int = 8, progress: bool = False) -> tuple[list, dict]:
     """Gaussians from a user point cloud: colour from the cloud (DC), SH fitted over up to
     `max_views` training views that see the point (z-buffer over the cloud), scale from
     the nearest such view (k * depth / focal); points no training view sees are kept
     with the scale of the median."""
+    from tqdm.auto import tqdm
+
     from edgs.init.matchers.pointcloud import visibility
 
     cams = scene.train_cameras
     n = len(points)
     with timer.stage("sampling"):
         depth_over_f = np.full((len(cams), n), np.inf)
-        for v, cam in enumerate(cams):
+        for v, cam in enumerate(tqdm(cams, desc="edgs init: point-cloud visibility", disable=not progress, unit="view")):
             vis, _, z = visibility(cam, points)
             depth_over_f[v, vis] = z[vis] / (0.5 * (cam.fx + cam.fy))
         order = np.argsort(depth_over_f, axis=0)[:max_views]  # (Vmax, n) nearest visible views

@@ -40,11 +40,13 @@ def camera_tensors(cameras: list[Camera], device) -> tuple[torch.Tensor, torch.T
     return viewmats, Ks
 
 
-def render(params: Mapping[str, torch.Tensor], camera: Camera, sh_degree: int, background: torch.Tensor):
+def render(params: Mapping[str, torch.Tensor], camera: Camera, sh_degree: int, background: torch.Tensor,
+           absgrad: bool = False):
     """Render one camera: returns (rgb (H,W,3), alpha (H,W,1), info) with gsplat's info fields.
 
     params: tensors named as in PARAM_NAMES (raw: log scales, opacity logits).
     background: (3,) RGB in [0, 1].
+    absgrad: also fill info["means2d"].absgrad (DefaultStrategy with absgrad=True).
     """
     from edgs.render import rasterize
 
@@ -67,6 +69,7 @@ def render(params: Mapping[str, torch.Tensor], camera: Camera, sh_degree: int, b
         render_mode="RGB",
         packed=False,
         backend="auto" if params["means"].is_cuda else "cpu",  # "cpu" falls back to the reference kernels
+        absgrad=absgrad,
     )
     return rgb[0], alpha[0], info
 

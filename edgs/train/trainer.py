@@ -320,7 +320,8 @@ class Trainer:
             group["lr"] = lr
         background = torch.rand(3, device=self.device) if cfg.random_background else self.background
         with self.timer("forward"):
-            image, _, info = render(self.params, camera, sh_degree, background)
+            absgrad = cfg.strategy.name == "3dgs" and cfg.strategy.default.absgrad
+            image, _, info = render(self.params, camera, sh_degree, background, absgrad)
             self.strategy.step_pre_backward(self.params, self.optimizers, self.strategy_state, step, info)
             loss, parts = photometric_loss(image, target, cfg.loss.ssim_lambda, cfg.loss.fused_ssim)
             loss = loss + self._regularisers()
