@@ -8,9 +8,10 @@ from pathlib import Path
 from edgs.errors import EdgsError
 
 # The demo: small enough for <= 5 minutes on 2 slow CPU cores (measured in docs/results.md).
-DEMO = {"n_views": 24, "width": 128, "height": 96, "seed": 0, "steps": 2000}
-# EDGS init budget of the demo (the paper: up to 180 references x 20k samples)
-DEMO_INIT = {"num_references": 8, "samples_per_reference": 3000}
+DEMO = {"n_views": 32, "width": 256, "height": 192, "seed": 0, "steps": 2000}
+# EDGS init budget of the demo: every training view a reference (the paper: up to 180), 4k samples
+# each (the paper: 20k at ~1 MP; at 256x192 the generated texture is resolved, at 128x96 it aliases).
+DEMO_INIT = {"num_references": 180, "samples_per_reference": 4000}
 
 
 def _steps_list(text: str) -> list[int]:
