@@ -13,6 +13,7 @@ import numpy as np
 
 from edgs.errors import EdgsError
 from edgs.scene.cameras import Camera
+from edgs.scene.cameras import look_at  # noqa: F401  (re-exported)
 
 PATHS = ("orbit", "spiral", "train")
 
@@ -42,20 +43,6 @@ def focus_point(cameras: list[Camera]) -> np.ndarray:
     return np.linalg.solve(A, b)
 
 
-def look_at(position: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
-    """(4, 4) OpenCV world-to-camera of a camera at `position` looking at `target`, `up` up."""
-    forward = np.asarray(target, float) - np.asarray(position, float)
-    forward /= np.linalg.norm(forward)
-    right = np.cross(forward, np.asarray(up, float))
-    if np.linalg.norm(right) < 1e-9:  # looking straight along up: pick any right
-        right = np.cross(forward, np.array([1.0, 0.0, 0.0]) if abs(forward[0]) < 0.9 else np.array([0.0, 1.0, 0.0]))
-    right /= np.linalg.norm(right)
-    down = np.cross(forward, right)
-    R = np.stack([right, down, forward])
-    w2c = np.eye(4)
-    w2c[:3, :3] = R
-    w2c[:3, 3] = -R @ np.asarray(position, float)
-    return w2c
 
 
 def _template(cameras: list[Camera], width: int | None, height: int | None) -> Camera:

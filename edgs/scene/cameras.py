@@ -119,6 +119,22 @@ class Camera:
             raise SceneError(f"{where}camera '{self.name}' has a rotation that is not orthonormal")
 
 
+def look_at(position: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """(4, 4) OpenCV world-to-camera matrix of a camera at `position` looking at `target`, `up` up."""
+    forward = np.asarray(target, float) - np.asarray(position, float)
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, np.asarray(up, float))
+    if np.linalg.norm(right) < 1e-9:  # looking straight along up: pick any right
+        right = np.cross(forward, np.array([1.0, 0.0, 0.0]) if abs(forward[0]) < 0.9 else np.array([0.0, 1.0, 0.0]))
+    right /= np.linalg.norm(right)
+    down = np.cross(forward, right)
+    R = np.stack([right, down, forward])
+    w2c = np.eye(4)
+    w2c[:3, :3] = R
+    w2c[:3, 3] = -R @ np.asarray(position, float)
+    return w2c
+
+
 @dataclass
 class Normalization:
     """Similarity x_normalised = (x_world - center) * scale (no rotation, so SH are unchanged).

@@ -34,6 +34,7 @@ from edgs.scene import writers as _writers
 from edgs.scene.cameras import Camera, Normalization
 from edgs.scene.distortion import distort_normalized, undistort_normalized  # noqa: F401
 from edgs.scene.scene import Scene
+from edgs.scene.cameras import look_at  # noqa: F401  (re-exported)
 
 _EPS = 1e-6
 
@@ -493,18 +494,6 @@ def make_world(seed: int = 0, n_spheres: int = 3, n_boxes: int = 2, room_half_si
     return SyntheticWorld(objects=objects, textures=textures, light=light / np.linalg.norm(light), seed=seed, params=params)
 
 
-def look_at(center: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """(4, 4) OpenCV world-to-camera matrix of a camera at `center` looking at `target`."""
-    forward = np.asarray(target, float) - np.asarray(center, float)
-    forward /= np.linalg.norm(forward)
-    right = np.cross(forward, np.asarray(up, float))
-    right /= np.linalg.norm(right)
-    down = np.cross(forward, right)
-    R = np.stack([right, down, forward])
-    w2c = np.eye(4)
-    w2c[:3, :3] = R
-    w2c[:3, 3] = -R @ np.asarray(center, float)
-    return w2c
 
 
 def make_cameras(
