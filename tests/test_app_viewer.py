@@ -249,3 +249,27 @@ def test_live_viewer_draws_the_scene_cameras():
         assert np.linalg.norm(viewer.server.initial_camera.look_at) < 0.5
     finally:
         viewer.close()
+
+
+def test_train_viewer_flag_updates_the_live_viewer(tmp_path, monkeypatch):
+    """`edgs train --viewer` serves a LiveViewer and pushes the splats every --viewer-every steps."""
+    import edgs.app.viewer as viewer_module
+    from edgs.cli import main
+    from edgs.scene.synthetic import write_scene
+
+    made = []
+
+    class RecordingViewer(viewer_module.LiveViewer):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            made.append(self)
+
+    monkeypatch.setattr(viewer_module, "LiveViewer", RecordingViewer)
+    write_scene(tmp_path / "scene", n_views=9, width=48, height=32, seed=0, formats=("colmap",))
+    rc = main(["train", str(tmp_path / "scene" / "colmap"), "--out", str(tmp_path / "run"), "--init", "sfm",
+               "--steps", "12", "--viewer", "--viewer-port", "0", "--viewer-every", "4", "--quiet"])
+    assert rc == 0
+    assert len(made) == 1
+    assert made[0].num_updates == 4  # steps 1, 4, 8, 12
+    assert made[0].host == "127.0.0.1"
+    assert (tmp_path / "run" / "point_cloud.ply").is_file()

@@ -49,6 +49,10 @@ def add_parser(subparsers) -> None:
     p.add_argument("--out", required=True, help="run folder")
     p.add_argument("--format", default=None, help="scene format (default: detect)")
     p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --out")
+    p.add_argument("--viewer", action="store_true", help="show training live in a browser viewer (viser)")
+    p.add_argument("--viewer-host", default="127.0.0.1", help="viewer address (default: this machine only)")
+    p.add_argument("--viewer-port", type=int, default=8080, help="viewer port (0: any free port)")
+    p.add_argument("--viewer-every", type=int, default=100, help="update the viewer every N steps")
     _add_common(p)
     p.set_defaults(func=cmd_train)
 
@@ -126,9 +130,27 @@ def cmd_train(args) -> int:
     config = config_from_args(args, base)
     if not config.scene:
         raise EdgsError("edgs train: no scene given")
-    metrics = train(config, resume=args.resume, progress=not args.quiet)
+    if args.viewer:
+        metrics = _train_with_viewer(config, args)
+    else:
+        metrics = train(config, resume=args.resume, progress=not args.quiet)
     _print_summary(metrics, Path(config.out))
     return 0
+
+
+def _train_with_viewer(config, args) -> dict:
+    """`edgs train --viewer`: the splats in a live viser viewer, updated every `--viewer-every` steps."""
+    from edgs.app.viewer import LiveViewer
+    from edgs.train.trainer import Trainer
+
+    viewer = LiveViewer(host=args.viewer_host, port=args.viewer_port)
+    try:
+        trainer = Trainer(config, progress=not args.quiet, callbacks=[viewer.callback(every=args.viewer_every)])
+        trainer.setup(resume=args.resume)
+        viewer.add_cameras(trainer.scene)  # the normalised scene: the frame of the live parameters
+        return trainer.train()
+    finally:
+        viewer.close()
 
 
 def _print_summary(metrics: dict, out: Path) -> None:
