@@ -8,7 +8,8 @@ import torch
 from edgs.gaussians import sh0_to_rgb
 from edgs.init.config import InitConfig
 from edgs.init.matchers.pixelmap_dis import PixelmapDISMatcher
-from edgs.init.pipeline import _Timer, initialize, process_reference, sample_image
+from edgs.init.pipeline import initialize, process_reference, sample_image
+from edgs.timing import StageTimer
 from edgs.init.sh_fit import eval_sh
 from edgs.init.triangulation import reprojection_error
 
@@ -47,7 +48,8 @@ def test_points_lie_on_the_true_surface(generated, init_result):
     info = init_result.info
     assert info["num_gaussians"] == len(g) and info["pairs_matched"] <= 6
     assert set(init_result.seconds) >= {"matching", "triangulation", "sampling", "colour_sh", "total"}
-    assert float(init_result.seconds) == init_result.seconds["total"]
+    stages = sum(v for k, v in init_result.seconds.items() if k != "total")
+    assert 0 < stages <= init_result.seconds["total"] + 1e-6
 
 
 def test_colours_match_unseen_test_views(generated, init_result):
@@ -119,7 +121,7 @@ def test_no_sampled_point_violates_an_active_threshold(generated, one_reference)
     scene, _ = generated
     ref, nbs, matches = one_reference
     cfg = InitConfig(samples_per_reference=4000, multiview_refine=True)
-    rp = process_reference(scene, ref, nbs, matches, cfg, np.random.default_rng(0), _Timer())
+    rp = process_reference(scene, ref, nbs, matches, cfg, np.random.default_rng(0), StageTimer())
     assert len(rp.points) == 4000 and len(np.unique(rp.pixels)) == 4000
     bad_conf, bad_err = _violations(scene, ref, nbs, matches, rp, cfg)
     assert not bad_conf.any() and not bad_err.any()
@@ -128,7 +130,7 @@ def test_no_sampled_point_violates_an_active_threshold(generated, one_reference)
     tight = InitConfig(samples_per_reference=4000, tau_proj_px=0.05)
     for off, index in ((dict(use_reprojection_filter=False), 1), (dict(use_confidence_filter=False), 0)):
         cfg_off = InitConfig(samples_per_reference=4000, tau_proj_px=0.05, **off)
-        rp_off = process_reference(scene, ref, nbs, matches, cfg_off, np.random.default_rng(0), _Timer())
+        rp_off = process_reference(scene, ref, nbs, matches, cfg_off, np.random.default_rng(0), StageTimer())
         assert _violations(scene, ref, nbs, matches, rp_off, tight)[index].any()
 
 
@@ -139,7 +141,7 @@ def test_confidence_proportional_sampling_prefers_confident_pixels(generated, on
     means = {}
     for mode in ("uniform", "confidence"):
         cfg = InitConfig(samples_per_reference=2000, sampling=mode, use_confidence_filter=False, multiview_refine=False)
-        rp = process_reference(scene, ref, nbs, matches, cfg, np.random.default_rng(0), _Timer())
+        rp = process_reference(scene, ref, nbs, matches, cfg, np.random.default_rng(0), StageTimer())
         means[mode] = best[rp.pixels].mean()
     assert means["confidence"] > means["uniform"] + 0.02
 

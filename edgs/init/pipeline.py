@@ -6,7 +6,6 @@ Entry point for the trainer: `initialize(scene, config, progress) -> InitResult`
 from __future__ import annotations
 
 import time
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import cv2
@@ -23,20 +22,14 @@ from edgs.init.triangulation import (
 )
 from edgs.scene.cameras import Camera
 from edgs.scene.scene import Scene
+from edgs.timing import StageTimer
 
 STAGES = ("neighbours", "matching", "triangulation", "sampling", "colour_sh", "assemble")
 
 
-class StageSeconds(dict):
-    """Seconds per stage (plus "total"); float() of it is the total."""
-
-    def __float__(self) -> float:
-        return float(self.get("total", sum(self.values())))
-
-
 @dataclass
 class InitResult:
-    """gaussians: in the scene's frame, SH degree 3. seconds: per stage (StageSeconds).
+    """gaussians: in the scene's frame, SH degree 3. seconds: per stage plus "total".
     info: counts etc. (JSON-serialisable). preview: matches of the first reference view
     (reference, neighbours, warps, confidences, sampled pixels) for plots, or None."""
 
@@ -59,19 +52,6 @@ class ReferencePoints:
     scales: np.ndarray          # (M,) isotropic sigma, world units
     neighbour_used: np.ndarray  # (M, J) bool: neighbours whose match produced the point
     stats: dict = field(default_factory=dict)
-
-
-class _Timer:
-    def __init__(self) -> None:
-        self.seconds = {s: 0.0 for s in STAGES}
-
-    @contextmanager
-    def stage(self, name: str):
-        t0 = time.perf_counter()
-        try:
-            yield
-        finally:
-            self.seconds[name] += time.perf_counter() - t0
 
 
 def sample_image(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
@@ -185,7 +165,7 @@ def colour_and_sh(points, ref_index, ref_color, cams, images, used, config: Init
 
 
 def process_reference(scene: Scene, ref: int, neighbours: list[int], matches: list, config: InitConfig,
-                      rng: np.random.Generator, timer: _Timer) -> ReferencePoints:
+                      rng: np.random.Generator, timer: StageTimer) -> ReferencePoints:
     """Triangulate, filter, sample and colour the points of one reference view."""
     ref_cam = scene.cameras[ref]
     nb_cams = [scene.cameras[j] for j in neighbours]
@@ -243,7 +223,7 @@ class _MatchCache:
         return ab
 
 
-def matched_gaussians(scene: Scene, config: InitConfig, progress: bool, timer: _Timer) -> tuple[list, dict]:
+def matched_gaussians(scene: Scene, config: InitConfig, progress: bool, timer: StageTimer) -> tuple[list, dict]:
     """All ReferencePoints of the matching pipeline and an info dict."""
     from tqdm.auto import tqdm
 
@@ -281,7 +261,7 @@ def initialize(scene: Scene, config: InitConfig | None = None, progress: bool = 
     """
     config = config or InitConfig()
     config.validate()
-    timer = _Timer()
+    timer = StageTimer(STAGES)
     t0 = time.perf_counter()
     if config.matcher == "pointcloud":
         from edgs.init.matchers.pointcloud import load_point_cloud
@@ -299,7 +279,7 @@ def initialize(scene: Scene, config: InitConfig | None = None, progress: bool = 
             "per_reference": {str(p.reference): p.stats for p in parts},
             "multiview_refined": int(sum(p.stats.get("multiview_refined", 0) for p in parts)),
         })
-    seconds = StageSeconds(timer.seconds)
+    seconds = dict(timer.seconds)
     seconds["total"] = time.perf_counter() - t0
     return InitResult(gaussians=gaussians, seconds=seconds, info=info, config=config, preview=preview)
 
@@ -322,7 +302,7 @@ def assemble(parts: list[ReferencePoints], config: InitConfig) -> Gaussians:
 
 
 def pointcloud_gaussians(scene: Scene, points: np.ndarray, colors: np.ndarray, config: InitConfig,
-                         timer: _Timer, max_views: int = 8, progress: bool = False) -> tuple[list, dict]:
+                         timer: StageTimer, max_views: int = 8, progress: bool = False) -> tuple[list, dict]:
     """Gaussians from a user point cloud: colour from the cloud (DC), SH fitted over up to
     `max_views` training views that see the point (z-buffer over the cloud), scale from
     the nearest such view (k * depth / focal); points no training view sees are kept

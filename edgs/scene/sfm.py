@@ -281,9 +281,7 @@ def run_sfm(
         _progress(f"{matcher} matching")
         _match(database, config, matcher)
         _progress("incremental mapping")
-        options = pycolmap.IncrementalPipelineOptions()
-        options.num_threads = int(config.num_threads)
-        options.random_seed = int(config.seed)
+        options = _pipeline_options(config)
         options.min_model_size = min(options.min_model_size, max(2, config.min_registered))
         options.ba_refine_principal_point = bool(config.refine_principal_point)
         options.ba_refine_focal_length = bool(config.refine_intrinsics)
@@ -383,9 +381,7 @@ def triangulate_known_poses(
         _progress(f"{matcher} matching")
         _match(database, config, matcher)
         _progress("triangulating with fixed poses")
-        options = pycolmap.IncrementalPipelineOptions()
-        options.num_threads = int(config.num_threads)
-        options.random_seed = int(config.seed)
+        options = _pipeline_options(config)
         result = pycolmap.triangulate_points(
             reconstruction, database, image_dir, work / "triangulated", clear_points=True,
             options=options, refine_intrinsics=False,
@@ -409,6 +405,16 @@ def triangulate_known_poses(
         _write_text_atomic(stage / "split.json", json.dumps(
             {"train": [names[i] for i in scene.train_ids], "test": [names[i] for i in scene.test_ids]}, indent=1))
     return report
+
+
+def _pipeline_options(config):
+    """pycolmap incremental-pipeline options with this run's threads and seed."""
+    import pycolmap
+
+    options = pycolmap.IncrementalPipelineOptions()
+    options.num_threads = int(config.num_threads)
+    options.random_seed = int(config.seed)
+    return options
 
 
 def _png_name(name: str) -> str:

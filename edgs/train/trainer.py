@@ -37,6 +37,7 @@ from edgs.train.config import TrainConfig, save_config, to_dict
 from edgs.train.losses import photometric_loss
 from edgs.train.rendering import PARAM_NAMES, gaussians_to_params, params_to_gaussians, render
 from edgs.train.strategies import build_strategy
+from edgs.timing import StageTimer
 
 CONVERGENCE_COLUMNS = ["step", "seconds", "loss", "psnr", "ssim", "num_gaussians"]
 
@@ -81,26 +82,6 @@ def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed)
     torch.manual_seed(seed)
-
-
-class StageTimer:
-    """Accumulates wall seconds per named stage."""
-
-    def __init__(self):
-        self.seconds: dict[str, float] = {}
-
-    @contextmanager
-    def __call__(self, name: str):
-        t0 = time.perf_counter()
-        try:
-            yield
-        finally:
-            self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t0
-
-    def summary(self) -> str:
-        total = sum(self.seconds.values()) or 1.0
-        lines = [f"  {name:<12s} {sec:9.2f} s  {100 * sec / total:5.1f} %" for name, sec in self.seconds.items()]
-        return "time per stage:\n" + "\n".join(lines)
 
 
 # -- initialisation ---------------------------------------------------------------------
@@ -158,18 +139,11 @@ def initial_gaussians(config: TrainConfig, scene, world_scene, progress: bool = 
             raise EdgsError(str(exc)) from exc
         return world_scene.normalization.apply_gaussians(world), {"ply": spec.ply_path}
     if method == "edgs":
-        try:
-            from edgs.init.config import InitConfig
-            from edgs.init.pipeline import initialize
-        except ImportError as exc:
-            raise EdgsError(f"--init edgs is not available in this build ({exc}); use --init sfm or random") from exc
-        init_config = InitConfig(**spec.edgs) if spec.edgs else None
-        result = initialize(scene, init_config, progress=progress)
-        info = dict(result.info) if isinstance(getattr(result, "info", None), dict) else {}
-        seconds = getattr(result, "seconds", None)
-        if isinstance(seconds, dict):
-            info["stage_seconds"] = {k: float(v) for k, v in seconds.items()}
-        return result.gaussians, info
+        from edgs.init.config import InitConfig
+        from edgs.init.pipeline import initialize
+
+        result = initialize(scene, InitConfig(**spec.edgs) if spec.edgs else None, progress=progress)
+        return result.gaussians, {**result.info, "stage_seconds": dict(result.seconds)}
     raise EdgsError(f"unknown init '{method}' (choose edgs, sfm, random or ply:PATH)")
 
 
