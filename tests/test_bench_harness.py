@@ -238,18 +238,18 @@ def test_report_numbers_come_from_result_files(tmp_path):
         assert set(rows) == {c.name for c in SUITES["main"].configs}
         for name, row in rows.items():
             rec = json.loads((tmp_path / "bench" / "main" / scene / f"{name}.json").read_text())
-            assert float(row[1]) == pytest.approx(rec["metrics"]["psnr"], abs=0.005)
-            assert float(row[2]) == pytest.approx(rec["metrics"]["ssim"], abs=0.0005)
-            assert float(row[3]) == pytest.approx(rec["metrics"]["lpips"], abs=0.0005)
-            assert float(row[4]) == pytest.approx(rec["seconds"]["total"], abs=0.05)
+            assert float(row[1]) == pytest.approx(rec["metrics"]["psnr"], abs=0.005 + 1e-9)
+            assert float(row[2]) == pytest.approx(rec["metrics"]["ssim"], abs=0.0005 + 1e-9)
+            assert float(row[3]) == pytest.approx(rec["metrics"]["lpips"], abs=0.0005 + 1e-9)
+            assert float(row[4]) == pytest.approx(rec["seconds"]["total"], abs=0.05 + 1e-9)
             assert int(row[6]) == rec["num_gaussians"]
-            assert float(row[7]) == pytest.approx(rec["curve"][0]["psnr"], abs=0.005)
+            assert float(row[7]) == pytest.approx(rec["curve"][0]["psnr"], abs=0.005 + 1e-9)
     # mean table (first "Mean over scenes" = main suite)
     mean_rows = tables["main: mean over scenes"]
     edgs_row = next(r for r in mean_rows if "`edgs`" in r[0])
     psnrs = [json.loads((tmp_path / "bench" / "main" / s / "edgs.json").read_text())["metrics"]["psnr"]
              for s in ("alpha", "beta")]
-    assert float(edgs_row[2]) == pytest.approx(sum(psnrs) / 2, abs=0.005)
+    assert float(edgs_row[2]) == pytest.approx(sum(psnrs) / 2, abs=0.005 + 1e-9)
     # time to target: recomputed independently from the stored curves
     rec = json.loads((tmp_path / "bench" / "main" / "alpha" / "edgs.json").read_text())
     base = json.loads((tmp_path / "bench" / "main" / "alpha" / "3dgs.json").read_text())
@@ -268,7 +268,7 @@ def test_report_numbers_come_from_result_files(tmp_path):
     else:
         seconds = float(re.search(r"after ([0-9.]+) s", fact).group(1))
         percent = float(re.search(r"s, ([0-9]+)% of", fact).group(1))
-        assert seconds == pytest.approx(t, abs=0.05)
+        assert seconds == pytest.approx(t, abs=0.05 + 1e-9)
         assert percent == pytest.approx(100 * t / base["seconds"]["total"], abs=0.5)
     # plots exist and are real PNGs with content, and are linked from the report
     import matplotlib.image as mpimg
@@ -316,8 +316,9 @@ def test_cli_plan_and_list(capsys, tmp_path):
 
     assert main(["bench", "quick", "--scenes", "generated", "--list", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    assert "main/generated/edgs" in out and "motion/generated/3dgs" in out
-    assert "main/generated/random_none" not in out  # quick preset: main configurations only
+    assert "main/generated/edgs" in out and "main/generated/3dgs" in out
+    assert "main/generated/mcmc" not in out  # quick preset: EDGS and 3DGS only
+    assert "motion/generated" not in out  # quick preset: motion on lego only
     assert main(["bench", "nosuchsuite", "--list"]) == 2
 
 

@@ -81,12 +81,15 @@ def test_gaussian_parameters(generated, init_result):
     np.testing.assert_allclose(torch.sigmoid(g.opacity_logits).numpy(), 0.5, atol=1e-6)
     assert torch.all(g.quats == torch.tensor([1.0, 0.0, 0.0, 0.0]))
     assert torch.allclose(g.log_scales[:, 0], g.log_scales[:, 1]) and torch.allclose(g.log_scales[:, 0], g.log_scales[:, 2])
-    # sigma = k * depth / focal in the reference view: the first 3000 points belong to the first reference
+    # sigma <= k * depth / focal in the reference view (the kNN rule may shrink it, tests/test_init_coverage.py):
+    # the first 3000 points belong to the first reference
     ref = init_result.info["references"][0]
     cam = scene.cameras[ref]
     _, z = cam.project(g.means[:3000].double().numpy())
-    expected = InitConfig().scale_k * z / (0.5 * (cam.fx + cam.fy))
-    np.testing.assert_allclose(torch.exp(g.log_scales[:3000, 0]).numpy(), expected, rtol=1e-4)
+    cap = InitConfig().scale_k * z / (0.5 * (cam.fx + cam.fy))
+    sigma = torch.exp(g.log_scales[:3000, 0]).numpy()
+    assert np.all(sigma <= cap * (1 + 1e-4))
+    assert np.isclose(sigma, cap, rtol=1e-4).mean() > 0.05
 
 
 @pytest.fixture(scope="module")

@@ -15,13 +15,13 @@ def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
         "bench", help="reproduce the paper's comparisons at CPU budgets",
         description="Run a benchmark suite; results are resumable JSON files, the report is markdown + PNG plots. "
-                    f"Suites: {', '.join(SUITES)}; presets: {', '.join(PRESETS)} (quick: about 12 min on 2 CPU "
-                    "cores; full: every suite on lego, fern, dtu_scan24 at 2000 steps, well over 3 h on 2 CPU cores "
-                    "- `--list` estimates it from earlier runs).")
+                    f"Suites: {', '.join(SUITES)}; presets: {', '.join(PRESETS)} (quick: the main comparison on "
+                    "lego and fern, ~15 min on 2 CPU cores; full: every suite at 2000 steps, ~3 h; `--list` "
+                    "estimates it from earlier runs).")
     p.add_argument("suite", help=f"one of {', '.join(list(PRESETS) + list(SUITES))}")
     p.add_argument("--scenes", nargs="+", default=None,
                    help="comma/space separated: lego, fern, dtu_scan24 (../shared/scenes), generated, or paths "
-                        "(default: the preset's, else generated,dtu_scan24)")
+                        "(default: the preset's, else lego,fern)")
     p.add_argument("--configs", default=None, help="comma separated configuration names (default: all of the suite)")
     p.add_argument("--budget", choices=sorted(BUDGETS), default=None, help="default: the preset's, else quick")
     p.add_argument("--steps", type=int, default=None, help="override the budget's step count")

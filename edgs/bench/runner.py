@@ -28,7 +28,7 @@ from edgs.bench.suites import BenchConfig, Budget, Suite, fingerprint
 
 SCHEMA_VERSION = 1
 # bump when the meaning of a result changes, so that old files are recomputed
-HARNESS_VERSION = 1
+HARNESS_VERSION = 2
 
 
 # harness-level EDGS init options and their defaults (edgs.init.config.InitConfig's)
@@ -78,7 +78,8 @@ class Job:
         scene = {k: v for k, v in self.scene.as_dict().items() if k != "note"}
         if scene.get("generated"):
             scene["path"] = ""  # a generated scene is defined by its parameters
-        return fingerprint({"recipe": self.recipe(), "scene": scene, "budget": dataclasses.asdict(self.budget),
+        budget = {k: v for k, v in dataclasses.asdict(self.budget).items() if k != "name"}  # presets share runs
+        return fingerprint({"recipe": self.recipe(), "scene": scene, "budget": budget,
                             "harness": HARNESS_VERSION})
 
 

@@ -111,16 +111,16 @@ class Budget:
         )
 
 
+# One budget for the quick and the full preset (the quick preset's runs are reused by the full
+# one): 2000 steps with the authors' schedule scaled to them, EDGS init 16 references x 4000
+# samples (lego: ~43k Gaussians after the alpha-mask carving, fern ~64k, dtu_scan24 ~64k),
+# random init 20k points (lego's 3DGS baseline: the paper's 100k). docs/results.md measured
+# 1-4.5 min per run at this budget on 2 CPU cores.
+_CPU_BUDGET = dict(steps=2000, num_refs=16, matches_per_ref=4000, neighbours=2, random_points=20_000,
+                   eval_every=100, convergence_views=4, motion_subset=2000, motion_every=10)
 BUDGETS: dict[str, Budget] = {
-    # <= 20 minutes on 2 slow CPU cores (measured ~12 min for the quick preset): few hundred steps.
-    "quick": Budget(name="quick", steps=250, num_refs=8, matches_per_ref=2000, neighbours=2,
-                    random_points=10_000, eval_every=25, convergence_views=3, motion_subset=1000,
-                    motion_every=1),
-    # every suite on lego, fern and dtu_scan24 at a few thousand steps: ~114 distinct runs, which is
-    # well over 3 h on 2 slow CPU cores (0.1-0.5 s per step); `edgs bench full --list` estimates it.
-    "full": Budget(name="full", steps=2000, num_refs=24, matches_per_ref=3000, neighbours=2,
-                   random_points=PAPER_RANDOM_POINTS // 5, eval_every=100, convergence_views=4, motion_subset=2000,
-                   motion_every=10),
+    "quick": Budget(name="quick", **_CPU_BUDGET),
+    "full": Budget(name="full", **_CPU_BUDGET),
     # the tests: a tiny generated scene, tens of steps.
     "tiny": Budget(name="tiny", steps=40, num_refs=4, matches_per_ref=300, neighbours=2,
                    random_points=1000, eval_every=10, convergence_views=2, motion_subset=200,
@@ -289,13 +289,20 @@ SUITES: dict[str, Suite] = {
     )
 }
 
-# Meta-suites: which suites, on which scenes, at which budget.
+# Meta-suites: which suites, on which scenes, at which budget. The quick preset (~15 min on 2 CPU
+# cores) is the main comparison on lego and fern plus the motion analysis on lego; the full preset
+# (~3 h) runs every suite, the ablations on the scenes where they say most (lego has no SfM points,
+# so the SfM-based inits run on fern and dtu_scan24; fern has only 17 training views, so the
+# sparse-view suite runs on lego and dtu_scan24).
 PRESETS: dict[str, dict] = {
-    "quick": {"suites": ("main", "motion"), "scenes": ("generated", "dtu_scan24"), "budget": "quick",
-              "configs": {"main": ("edgs", "3dgs", "mcmc", "edgs_adc")},
-              "suite_scenes": {"motion": ("generated",)}},
+    "quick": {"suites": ("main", "motion"), "scenes": ("lego", "fern"), "budget": "quick",
+              "configs": {"main": ("edgs", "3dgs")},
+              "suite_scenes": {"motion": ("lego",)}},
     "full": {"suites": tuple(SUITES), "scenes": ("lego", "fern", "dtu_scan24"), "budget": "full",
-             "configs": {}, "suite_scenes": {}},
+             "configs": {},
+             "suite_scenes": {"motion": ("lego", "fern"), "components": ("lego", "fern"), "sweeps": ("lego",),
+                              "noise": ("lego",), "matchers": ("lego", "fern"), "inits": ("fern", "dtu_scan24"),
+                              "sparse": ("lego", "dtu_scan24")}},
 }
 
 

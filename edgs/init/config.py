@@ -47,6 +47,16 @@ class InitConfig:
         use_confidence_filter, use_reprojection_filter, sampling: ablation switches
             ("uniform" = the paper, "confidence" = proportional to confidence).
         samples_per_reference: M (paper 20k).
+        use_alpha_mask: sample only pixels with alpha > 0.5 when the scene's images have
+            an alpha channel (NeRF-synthetic): the background is not a surface, and its
+            flat colour matches anywhere, so its triangulated points land in front of the
+            object. Points that then project onto the background of any training view
+            (outside the visual hull) are dropped too. Not in the paper.
+        fill_holes: density (relative to the matched samples) of extra samples drawn
+            from the reference's pixels that no neighbour matched (textureless walls,
+            sky, backdrops). Each gets the depth of the nearest matched pixel (at least
+            the 90th percentile of the matched depths), the reference colour (DC only) and a sigma 1/sqrt(fill_holes) times larger, so
+            the init covers the whole image. 0 = the paper (unmatched pixels get nothing).
         multiview_refine: re-solve points that pass in several neighbours over all their
             views (DLT + Gauss-Newton on the pixel error). Off by default: on generated
             scenes it did not improve accuracy (94.5 % vs 94.7 % of points within 0.5 %
@@ -63,6 +73,11 @@ class InitConfig:
             one reference (sqrt(passing pixels / M) ~ 1.6-2.5 px at the paper's density),
             the 3DGS rule of sigma ~ neighbour distance; best of k = 0.5/1/2/4 in a short
             training (docs/performance.md, "Initialisation").
+        scale_knn: when set, sigma = min(the k-pixel rule, scale_knn x the RMS distance
+            to the 3 nearest initial points): many references' samples overlap, and the
+            pixel rule alone blurs the dense union (lego: init 15.3 dB at k = 2, 22.0 dB
+            with scale_knn = 0.5; neutral on fern and the generated scene). None = the
+            pixel rule alone.
         opacity: initial opacity (0.5).
         seed: random seed of k-means and sampling.
     """
@@ -86,12 +101,15 @@ class InitConfig:
     use_reprojection_filter: bool = True
     sampling: str = "uniform"
     samples_per_reference: int = 20_000
+    use_alpha_mask: bool = True
+    fill_holes: float = 0.0
     multiview_refine: bool = False
     fit_sh: bool = True
     sh_degree: int = 3
     sh_rest_mode: str = "residual"
     dc_from_reference: bool = True
     scale_k: float = 2.0
+    scale_knn: float | None = 0.5
     opacity: float = 0.5
     seed: int = 0
     device: str = "cpu"
@@ -104,12 +122,14 @@ class InitConfig:
              f"neighbour_distance must be one of {NEIGHBOUR_DISTANCES}, got {self.neighbour_distance!r}"),
             (self.sampling in SAMPLING_MODES, f"sampling must be one of {SAMPLING_MODES}, got {self.sampling!r}"),
             (self.sh_rest_mode in SH_REST_MODES, f"sh_rest_mode must be one of {SH_REST_MODES}"),
+            (self.scale_knn is None or self.scale_knn > 0, "scale_knn must be > 0"),
             (self.num_references >= 1, "num_references must be >= 1"),
             (self.num_neighbours >= 1, "num_neighbours must be >= 1"),
             (self.samples_per_reference >= 1, "samples_per_reference must be >= 1"),
             (0 <= self.sh_degree <= 3, "sh_degree must be 0..3"),
             (0.0 < self.opacity < 1.0, "opacity must be in (0, 1)"),
             (self.scale_k > 0, "scale_k must be > 0"),
+            (0.0 <= self.fill_holes <= 1.0, "fill_holes must be in [0, 1]"),
             (self.match_max_side is None or self.match_max_side >= 32, "match_max_side must be >= 32"),
             (self.matcher != "pointcloud" or bool(self.point_cloud), "matcher 'pointcloud' needs point_cloud=PATH"),
         ]

@@ -53,6 +53,28 @@ class ReferencePoints:
     neighbour_used: np.ndarray  # (M, J) bool: neighbours whose match produced the point
     stats: dict = field(default_factory=dict)
 
+    def keep(self, mask: np.ndarray) -> None:
+        """Drop the points where mask (M,) is False."""
+        for name in ("points", "pixels", "colors", "sh", "scales", "neighbour_used"):
+            setattr(self, name, getattr(self, name)[mask])
+
+
+def outside_masks(scene: Scene, points: np.ndarray) -> np.ndarray:
+    """(N,) bool: points that project onto the background (alpha <= 0.5) of a training
+    view whose image they fall in (the visual hull test; all False without alpha)."""
+    out = np.zeros(len(points), bool)
+    for i in scene.train_ids:
+        alpha = scene.alpha(i)
+        if alpha is None:
+            continue
+        uv, w = project(scene.cameras[i].projection, points)
+        with np.errstate(invalid="ignore"):
+            x, y = np.floor(uv[:, 0]), np.floor(uv[:, 1])
+            inside = (w > 0) & (x >= 0) & (y >= 0) & (x < alpha.shape[1]) & (y < alpha.shape[0])
+        idx = np.flatnonzero(inside)
+        out[idx] |= alpha[y[idx].astype(int), x[idx].astype(int)] <= 0.5
+    return out
+
 
 def sample_image(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """Bilinear colours (N, 3) of image (H, W, 3) at continuous pixel coordinates uv (N, 2),
@@ -164,6 +186,57 @@ def colour_and_sh(points, ref_index, ref_color, cams, images, used, config: Init
     return out
 
 
+def foreground_mask(scene: Scene, index: int, config: InitConfig) -> np.ndarray | None:
+    """(H*W,) bool: pixels with alpha > 0.5 of an RGBA view when config.use_alpha_mask, else None."""
+    if not config.use_alpha_mask:
+        return None
+    alpha = scene.alpha(index)
+    return None if alpha is None else alpha.reshape(-1) > 0.5
+
+
+def best_points(tri: dict, passes: np.ndarray, pix: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For pixels pix: the point of the passing neighbour with the highest confidence
+    (M, 3), and the (J, M) bool mask of that neighbour."""
+    p_s = passes[:, pix]
+    best = np.argmax(np.where(p_s, tri["confidence"][:, pix], -1.0), axis=0)
+    used = np.zeros_like(p_s)
+    used[best, np.arange(len(pix))] = True
+    return tri["points"][best, pix], used
+
+
+def hole_samples(ref_cam: Camera, tri: dict, passes: np.ndarray, foreground: np.ndarray | None, n_matched: int,
+                 config: InitConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Samples for the reference's unmatched (foreground) pixels, see InitConfig.fill_holes.
+
+    Returns flat pixel indices (F,), world points (F, 3) on the pixel's ray at the camera
+    depth of the nearest matched pixel or the 90th percentile of the matched depths,
+    whichever is farther, and sigmas (F,) in world units.
+    """
+    from scipy import ndimage
+
+    h, w = ref_cam.height, ref_cam.width
+    covered = passes.any(axis=0)
+    holes = ~covered if foreground is None else ~covered & foreground
+    n_covered, n_holes = int(covered.sum()), int(holes.sum())
+    count = int(round(config.fill_holes * n_matched * n_holes / max(n_covered, 1)))
+    if n_covered == 0 or count == 0:
+        return np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0)
+    pix = sample_pixels(holes.astype(np.float64), count, rng)
+    cov = np.flatnonzero(covered)
+    depth = np.zeros(h * w)
+    depth[cov] = project(ref_cam.projection, best_points(tri, passes, cov)[0])[1]
+    _, (iy, ix) = ndimage.distance_transform_edt(~covered.reshape(h, w), return_indices=True)
+    # unmatched regions are mostly textureless background (sky, walls, backdrops): keep them
+    # at least as far as most matched surface, so that they cannot occlude it in other views
+    z = np.maximum(depth[(iy * w + ix).reshape(-1)[pix]], np.percentile(depth[cov], 90))
+    uv = tri["uv_ref"][pix]
+    rays = np.stack([(uv[:, 0] - ref_cam.cx) / ref_cam.fx, (uv[:, 1] - ref_cam.cy) / ref_cam.fy, np.ones(len(pix))], 1)
+    c2w = ref_cam.camera_to_world
+    points = (rays * z[:, None]) @ c2w[:3, :3].T + c2w[:3, 3]
+    sigmas = config.scale_k * z / (0.5 * (ref_cam.fx + ref_cam.fy)) / np.sqrt(config.fill_holes)
+    return pix, points, sigmas
+
+
 def process_reference(scene: Scene, ref: int, neighbours: list[int], matches: list, config: InitConfig,
                       rng: np.random.Generator, timer: StageTimer) -> ReferencePoints:
     """Triangulate, filter, sample and colour the points of one reference view."""
@@ -176,17 +249,16 @@ def process_reference(scene: Scene, ref: int, neighbours: list[int], matches: li
     with timer.stage("sampling"):
         passes = pass_mask(tri["confidence"], tri["error"], tri["usable"], config.tau_corr, tau_proj,
                            config.use_confidence_filter, config.use_reprojection_filter)
+        foreground = foreground_mask(scene, ref, config)
+        if foreground is not None:
+            passes &= foreground[None]
         weights = sampling_weights(passes, tri["confidence"], config.sampling)
         pix = sample_pixels(weights, config.samples_per_reference, rng)
-        p_s = passes[:, pix]
-        # best pairwise point: the passing neighbour with the highest confidence
-        best = np.argmax(np.where(p_s, tri["confidence"][:, pix], -1.0), axis=0)
-        points = tri["points"][best, pix]
-        used = np.zeros_like(p_s)
-        used[best, np.arange(len(pix))] = True
+        points, used = best_points(tri, passes, pix)
     refined = np.zeros(len(pix), bool)
     if config.multiview_refine and len(nb_cams) >= 2:
         with timer.stage("triangulation"):
+            p_s = passes[:, pix]
             points, refined = refine_sampled(ref_cam, nb_cams, tri["uv_ref"][pix], tri["uv_nb"][:, pix], p_s, points,
                                              tau_proj, config.use_reprojection_filter)
             used = np.where(refined[None], p_s, used)
@@ -200,7 +272,18 @@ def process_reference(scene: Scene, ref: int, neighbours: list[int], matches: li
         _, depth = project(ref_cam.projection, points)
         scales = config.scale_k * depth / (0.5 * (ref_cam.fx + ref_cam.fy))
     stats = {"pixels": int(weights.size), "passing": int((weights > 0).sum()), "sampled": int(len(pix)),
-             "multiview_refined": int(refined.sum())}
+             "multiview_refined": int(refined.sum()), "filled": 0}
+    if config.fill_holes > 0:
+        with timer.stage("sampling"):
+            fill_pix, fill_points, fill_scales = hole_samples(ref_cam, tri, passes, foreground, len(pix), config, rng)
+            fill_color = sample_image(image, tri["uv_ref"][fill_pix]).astype(np.float64)
+            fill_sh = np.zeros((len(fill_pix), 16, 3))
+            fill_sh[:, 0] = (fill_color - 0.5) / SH_C0
+        pix, points = np.concatenate([pix, fill_pix]), np.concatenate([points, fill_points])
+        ref_color, sh = np.concatenate([ref_color, fill_color]), np.concatenate([sh, fill_sh])
+        scales = np.concatenate([scales, fill_scales])
+        used = np.concatenate([used, np.zeros((len(nb_cams), len(fill_pix)), bool)], axis=1)
+        stats["filled"] = int(len(fill_pix))
     return ReferencePoints(ref, points, pix, ref_color.astype(np.float32), sh.astype(np.float32),
                            scales.astype(np.float32), used.T, stats)
 
@@ -273,8 +356,15 @@ def initialize(scene: Scene, config: InitConfig | None = None, progress: bool = 
     else:
         parts, info, preview = matched_gaussians(scene, config, progress, timer)
     with timer.stage("assemble"):
+        carved = 0
+        if config.use_alpha_mask and config.matcher != "pointcloud":
+            for part in parts:
+                outside = outside_masks(scene, part.points)
+                part.keep(~outside)
+                carved += int(outside.sum())
         gaussians = assemble(parts, config)
         info.update({
+            "outside_alpha_masks": carved,
             "num_gaussians": len(gaussians),
             "per_reference": {str(p.reference): p.stats for p in parts},
             "multiview_refined": int(sum(p.stats.get("multiview_refined", 0) for p in parts)),
@@ -293,12 +383,26 @@ def assemble(parts: list[ReferencePoints], config: InitConfig) -> Gaussians:
     means = np.concatenate([p.points for p in parts])
     sh = np.concatenate([p.sh for p in parts])
     scales = np.concatenate([p.scales for p in parts])
+    if config.scale_knn is not None:
+        scales = np.minimum(scales, config.scale_knn * knn_distance(means))
     rgb = np.concatenate([p.colors for p in parts])
     sh = torch.from_numpy(sh.astype(np.float32, copy=False))
     g = Gaussians.create(torch.from_numpy(means), torch.from_numpy(rgb).float(), torch.from_numpy(scales).float(),
                          opacity=config.opacity, sh_degree=3, shN=sh[:, 1:])
     g.sh0 = sh[:, :1].contiguous()
     return g
+
+
+def knn_distance(points: np.ndarray, k: int = 3) -> np.ndarray:
+    """(N,) RMS distance of each point to its k nearest other points (the 3DGS scale rule),
+    floored at 1e-7 of the cloud's extent so duplicates keep a positive scale."""
+    from scipy.spatial import cKDTree
+
+    if len(points) <= k:
+        return np.full(len(points), max(float(np.ptp(points, axis=0).max()) if len(points) > 1 else 1.0, 1e-7))
+    dist, _ = cKDTree(points).query(points, k=k + 1, workers=-1)
+    rms = np.sqrt((dist[:, 1:] ** 2).mean(axis=1))
+    return np.maximum(rms, 1e-7 * float(np.ptp(points, axis=0).max()))
 
 
 def pointcloud_gaussians(scene: Scene, points: np.ndarray, colors: np.ndarray, config: InitConfig,

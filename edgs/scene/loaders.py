@@ -177,6 +177,9 @@ def _assemble(root: Path, fmt: str, views: list[_View], points, colors, config: 
     def image_loader(camera: Camera) -> np.ndarray:
         return sources[camera.name].load(camera)
 
+    def alpha_loader(camera: Camera) -> np.ndarray | None:
+        return sources[camera.name].load_alpha()
+
     return Scene(
         cameras=cameras,
         train_ids=train_ids,
@@ -188,6 +191,7 @@ def _assemble(root: Path, fmt: str, views: list[_View], points, colors, config: 
         background=background,
         normalization=Normalization.from_cameras([cameras[i] for i in train_ids]),
         image_loader=image_loader,
+        alpha_loader=alpha_loader,
     )
 
 
@@ -301,6 +305,22 @@ class _ImageSource:
         except OSError:
             pass  # an unwritable cache only costs time
         return img
+
+    def load_alpha(self) -> np.ndarray | None:
+        """(H, W) float32 opacity of an RGBA source at the camera's size, None without alpha.
+        Distorted sources are remapped like their colours."""
+        import cv2
+
+        data = cv2.imread(str(self.path), cv2.IMREAD_UNCHANGED)
+        if data is None or data.ndim != 3 or data.shape[2] != 4:
+            return None
+        scale = 65535.0 if data.dtype == np.uint16 else 255.0 if data.dtype == np.uint8 else 1.0
+        alpha = data[..., 3].astype(np.float32) / scale
+        if self.resize_to is not None and (alpha.shape[1], alpha.shape[0]) != tuple(self.resize_to):
+            alpha = cv2.resize(alpha, tuple(self.resize_to), interpolation=cv2.INTER_AREA)
+        if self.remap is not None:
+            alpha = cv2.remap(alpha, *self.remap, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return np.ascontiguousarray(np.clip(alpha, 0.0, 1.0))
 
     def _read_resized(self) -> np.ndarray:
         import cv2

@@ -28,6 +28,8 @@ class Scene:
             normalised frame (camera centres around the origin, radius 1).
         image_loader: callable(camera) -> float32 (H, W, 3) image in [0, 1] at the
             camera's size; results are cached by the Scene.
+        alpha_loader: callable(camera) -> float32 (H, W) opacity in [0, 1] of an RGBA
+            source image (NeRF-synthetic), or None when the image has no alpha.
     """
 
     cameras: list[Camera]
@@ -40,7 +42,9 @@ class Scene:
     background: np.ndarray = field(default_factory=lambda: np.zeros(3))
     normalization: Normalization = field(default_factory=Normalization)
     image_loader: Callable[[Camera], np.ndarray] | None = None
+    alpha_loader: Callable[[Camera], np.ndarray | None] | None = None
     _cache: dict = field(default_factory=dict, repr=False)
+    _alpha_cache: dict = field(default_factory=dict, repr=False)
 
     @property
     def train_cameras(self) -> list[Camera]:
@@ -64,18 +68,35 @@ class Scene:
             self._cache[index] = np.ascontiguousarray(img, dtype=np.float32)
         return self._cache[index]
 
+    def alpha(self, index: int) -> np.ndarray | None:
+        """Opacity (H, W) float32 in [0, 1] of camera `index`'s RGBA source image, or None
+        when the source has no alpha channel (cached)."""
+        if self.alpha_loader is None:
+            return None
+        if index not in self._alpha_cache:
+            cam = self.cameras[index]
+            alpha = self.alpha_loader(cam)
+            if alpha is not None and alpha.shape != (cam.height, cam.width):
+                raise SceneError(f"{cam.image_path}: alpha is {alpha.shape[1]}x{alpha.shape[0]}, "
+                                 f"camera expects {cam.width}x{cam.height}")
+            self._alpha_cache[index] = alpha
+        return self._alpha_cache[index]
+
     def normalized(self) -> "Scene":
         """This scene expressed in its normalised frame (shares the image cache)."""
         norm = self.normalization
         cams = [norm.apply_camera(c) for c in self.cameras]
         pts = None if self.points is None else norm.apply_points(self.points)
         out = dataclasses.replace(self, cameras=cams, points=pts, normalization=Normalization())
-        out._cache = self._cache
+        out._cache, out._alpha_cache = self._cache, self._alpha_cache
+        # loaders may use the pose (generated scenes render the camera): give them the original camera
+        originals = {c.name: c for c in self.cameras}
         if self.image_loader is not None:
-            # loaders may use the pose (generated scenes render the camera): give them the original camera
-            originals = {c.name: c for c in self.cameras}
             loader = self.image_loader
             out.image_loader = lambda cam: loader(originals.get(cam.name, cam))
+        if self.alpha_loader is not None:
+            alpha_loader = self.alpha_loader
+            out.alpha_loader = lambda cam: alpha_loader(originals.get(cam.name, cam))
         return out
 
     @property
