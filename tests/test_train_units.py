@@ -33,6 +33,7 @@ def test_sh_degree_schedule():
 def test_scaled_thresholds():
     cfg = merge(TrainConfig(), {"steps": 3000, "scale_schedule": True})
     assert cfg.scaled_step(8000) == 800 and cfg.scaled_step(15000) == 1500
+    assert cfg.scaled_step(cfg.sh_degree_interval) == 100  # the trainer's SH interval under scale_schedule
     assert merge(TrainConfig(), {"steps": 3000}).scaled_step(8000) == 8000
 
 

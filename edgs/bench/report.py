@@ -10,6 +10,8 @@ import math
 import os
 from pathlib import Path
 
+import numpy as np
+
 from edgs.bench.curves import time_to_target
 from edgs.bench.runner import ResultStore, machine_info
 from edgs.bench.suites import Suite
@@ -377,28 +379,43 @@ def _diff(a, b):
     return a - b if _finite(a) and _finite(b) else None
 
 
+def _moved_medians(motion: dict) -> tuple[int, dict]:
+    """(count, medians) over the surviving tracked Gaussians that moved at all (a Gaussian that
+    no view ever sees, e.g. a random point hidden inside an object, gets no gradient)."""
+    values = {k: np.asarray(v, float) for k, v in motion["values"].items()}
+    moved = values["trajectory_position"] > 1e-9
+    return int(moved.sum()), {k: float(np.median(v[moved])) if moved.any() else None for k, v in values.items()}
+
+
 def _motion_lines(records: list[dict], facts: list[str]) -> list[str]:
     ok = [r for r in records if r.get("status") == "ok" and r.get("motion")]
     if not ok:
         return []
-    rows = []
+    rows, moved_rows = [], []
     for r in ok:
         m = r["motion"]
+        n_moved, moved_median = _moved_medians(m)
         rows.append([r["scene"], r["label"], f"{m['alive']}/{m['tracked']}"] +
                     [fmt(m["median"][k], 4) for k, _ in MOTION_KEYS])
+        moved_rows.append([r["scene"], r["label"], f"{n_moved}/{m['alive']}"] +
+                          [fmt(moved_median[k], 4) for k, _ in MOTION_KEYS])
     lines = ["", "Medians over the tracked Gaussians that survive to the end (positions in the trainer's "
                  "normalised scene units, colours as RGB):", "",
-             *_md_table(["scene", "configuration", "alive/tracked"] + [t for _, t in MOTION_KEYS], rows)]
+             *_md_table(["scene", "configuration", "alive/tracked"] + [t for _, t in MOTION_KEYS], rows),
+             "", "The same over the survivors that moved at all (Gaussians no view sees get no gradient "
+                 "and stay put; random inits have many):", "",
+             *_md_table(["scene", "configuration", "moved/alive"] + [t for _, t in MOTION_KEYS], moved_rows)]
     for scene in sorted({r["scene"] for r in ok}):
         edgs = next((r for r in ok if r["scene"] == scene and r["config"] == "edgs"), None)
         base = next((r for r in ok if r["scene"] == scene and r["config"] == "3dgs"), None)
         if not (edgs and base):
             continue
+        moved_a, moved_b = _moved_medians(edgs["motion"])[1], _moved_medians(base["motion"])[1]
         for key, title in MOTION_KEYS:
-            a, b = edgs["motion"]["median"][key], base["motion"]["median"][key]
+            a, b = moved_a[key], moved_b[key]
             if a and b:
                 facts.append(f"motion/{scene}: median {title} of 3DGS is {b / a:.1f}x that of EDGS "
-                             f"({b:.4g} vs {a:.4g}).")
+                             f"({b:.4g} vs {a:.4g}; Gaussians that moved).")
     return lines
 
 
@@ -443,8 +460,8 @@ def write_report(path: str | Path, suites: list[Suite], store: ResultStore, scen
               "EDGS init sizes are scaled to the budget (the paper: 180 references x 20k matches); 'EDGS init + "
               "ADC/MCMC' uses 140/180 of the references and 8.5k/20k of the matches, as in Table ours_plus_adc.", ""]
     lines += ["How to reproduce (results are resumable; a finished configuration is never recomputed):", "",
-              "```", "edgs bench quick   # ~12 min on 2 CPU cores: main configurations on generated + dtu_scan24",
-              "edgs bench full    # every suite on lego, fern, dtu_scan24 at 2000 steps (well over 3 h on 2 CPU cores)",
+              "```", "edgs bench quick   # ~15 min on 2 CPU cores: EDGS vs 3DGS on lego and fern, motion on lego",
+              "edgs bench full    # every suite (same budget; reuses the quick runs), ~3 h on 2 CPU cores",
               "edgs bench SUITE --scenes lego,fern --budget full --steps N   # one suite, other budget",
               "edgs bench full --list   # the jobs and a time estimate from earlier runs", "```", ""]
     lines += ["## Automatic comparisons", ""]

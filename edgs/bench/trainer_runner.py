@@ -36,7 +36,6 @@ INIT_OPTION_NAMES = {
     "sh_init": "fit_sh",
     "sampling": "sampling",
 }
-REFERENCE_SH_INTERVAL = 1000  # paper / 3DGS: one more SH band every 1000 of 30k steps
 
 
 def init_config_overrides(edgs_recipe: dict) -> dict:
@@ -96,8 +95,7 @@ class TrainerRunner:
             eval=EvalConfig(steps=[], every=budget.eval_every, convergence_views=budget.convergence_views,
                             save_renders=False),
         )
-        sh_interval = max(1, int(round(REFERENCE_SH_INTERVAL * budget.steps / 30_000)))
-        return dataclasses.replace(cfg, sh_degree_interval=sh_interval)
+        return cfg  # scale_schedule also scales the SH-degree interval (1000 -> 1000 x steps / 30000)
 
     # -- the job ----------------------------------------------------------------------
     def __call__(self, job: Job) -> dict:

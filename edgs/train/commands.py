@@ -32,7 +32,7 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--device", default=None, help="auto | cpu | cuda[:i]")
     p.add_argument("--scale-schedule", action="store_true", default=None,
-                   help="scale the authors' 30k-step thresholds (8k cap, 15k prune/decay, LR decay) to --steps")
+                   help="scale the authors' 30k-step thresholds (8k cap, 15k prune/decay, LR decay, SH every 1k) to --steps")
     p.add_argument("--background", default=None,
                    help="auto (scene's for blender data, else black) | scene | black | white | r,g,b")
     p.add_argument("--random-background", action="store_true", default=None)

@@ -166,7 +166,7 @@ class TrainConfig:
     sh_degree_interval: int = 1_000
     background: str = "auto"  # auto | scene | black | white | "r,g,b"; auto: scene's for blender, else black
     random_background: bool = False
-    scale_schedule: bool = False  # scale every step threshold by steps / 30000
+    scale_schedule: bool = False  # scale every step threshold (SH interval included) by steps / 30000
     checkpoint_every: int = 1_000
     keep_checkpoints: int = 1
     log_every: int = 10

@@ -288,7 +288,7 @@ class Trainer:
         view = self._next_view()
         camera = self.scene.cameras[self.scene.train_ids[view]]
         target = self.train_images[view]
-        sh_degree = schedules.sh_degree_at(step, cfg.sh_degree, cfg.sh_degree_interval)
+        sh_degree = schedules.sh_degree_at(step, cfg.sh_degree, cfg.scaled_step(cfg.sh_degree_interval))
         lr = self.means_lr(step)
         for group in self.optimizers["means"].param_groups:
             group["lr"] = lr
@@ -376,7 +376,8 @@ class Trainer:
 
     def active_sh_degree(self) -> int:
         """SH degree the model is trained with at the current step (used for evaluation, as 3DGS does)."""
-        return schedules.sh_degree_at(max(0, self.step - 1), self.config.sh_degree, self.config.sh_degree_interval)
+        return schedules.sh_degree_at(max(0, self.step - 1), self.config.sh_degree,
+                                       self.config.scaled_step(self.config.sh_degree_interval))
 
     def _record(self, step: int) -> dict:
         with self.timer("eval"):
