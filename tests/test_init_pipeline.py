@@ -180,6 +180,12 @@ def test_cli_writes_ply_json_and_png(generated_scene_dir, tmp_path):
     assert (out / "init_matches.png").stat().st_size > 10_000
     assert not list(out.glob("*.tmp*"))
     assert main(["init", str(tmp_path / "missing"), "--out", str(out)]) == 2
+    # the coverage options reach the config
+    out2 = tmp_path / "init2"
+    assert main(["init", str(generated_scene_dir.root / "colmap"), "--out", str(out2), "--refs", "1", "--neighbours",
+                 "1", "--samples", "500", "--quiet", "--fill-holes", "0.5", "--scale-knn", "0", "--no-alpha-mask"]) == 0
+    cfg = json.loads((out2 / "init.json").read_text())["config"]
+    assert cfg["fill_holes"] == 0.5 and cfg["scale_knn"] is None and cfg["use_alpha_mask"] is False
 
 
 def test_point_cloud_instead_of_matching(generated, tmp_path):

@@ -40,7 +40,13 @@ def add_parser(subparsers) -> None:
     p.add_argument("--multiview", action="store_true", help="multi-view refinement of points matched in several neighbours")
     p.add_argument("--no-sh", action="store_true", help="DC colour only (no SH fit)")
     p.add_argument("--sh-rest-mode", choices=SH_REST_MODES, default=d.sh_rest_mode)
-    p.add_argument("--scale-k", type=float, default=d.scale_k, help="sigma = k * depth / focal_px")
+    p.add_argument("--scale-k", type=float, default=d.scale_k, help="sigma <= k * depth / focal_px")
+    p.add_argument("--scale-knn", type=float, default=d.scale_knn,
+                   help="sigma = min(pixel rule, this x RMS distance to the 3 nearest points); 0 = pixel rule only")
+    p.add_argument("--no-alpha-mask", action="store_true",
+                   help="also sample the background of RGBA images and keep points outside the visual hull")
+    p.add_argument("--fill-holes", type=float, default=d.fill_holes,
+                   help="relative density of samples on unmatched pixels (0 = the paper: none)")
     p.add_argument("--roma-weights", default=None, help="roma_outdoor.pth (or EDGS_ROMA_WEIGHTS)")
     p.add_argument("--dinov2-weights", default=None, help="dinov2_vitl14_pretrain.pth (or EDGS_DINOV2_WEIGHTS)")
     p.add_argument("--point-cloud", default=None, help=".ply with colours used instead of matching")
@@ -61,8 +67,9 @@ def config_from_args(args: argparse.Namespace):
         tau_proj_ndc=args.tau_proj_ndc, tau_proj_px=args.tau_proj_px,
         use_confidence_filter=not args.no_confidence_filter, use_reprojection_filter=not args.no_reprojection_filter,
         sampling=args.sampling, samples_per_reference=args.samples, multiview_refine=args.multiview,
-        fit_sh=not args.no_sh, sh_rest_mode=args.sh_rest_mode, scale_k=args.scale_k, device=args.device,
-        seed=args.seed,
+        fit_sh=not args.no_sh, sh_rest_mode=args.sh_rest_mode, scale_k=args.scale_k,
+        scale_knn=args.scale_knn if args.scale_knn else None, use_alpha_mask=not args.no_alpha_mask,
+        fill_holes=args.fill_holes, device=args.device, seed=args.seed,
     )
 
 
