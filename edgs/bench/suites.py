@@ -291,9 +291,9 @@ SUITES: dict[str, Suite] = {
 
 # Meta-suites: which suites, on which scenes, at which budget. The quick preset (~15 min on 2 CPU
 # cores) is the main comparison on lego and fern plus the motion analysis on lego; the full preset
-# (~3 h) runs every suite, the ablations on the scenes where they say most (lego has no SfM points,
-# so the SfM-based inits run on fern and dtu_scan24; fern has only 17 training views, so the
-# sparse-view suite runs on lego and dtu_scan24).
+# (~3 h) runs every suite, the ablations on one or two scenes each to fit the 3 h (lego has no SfM
+# points, so the SfM-based inits run on fern; fern has only 17 training views, so the sparse-view
+# suite runs on lego); `--scenes` runs any suite on other scenes.
 PRESETS: dict[str, dict] = {
     "quick": {"suites": ("main", "motion"), "scenes": ("lego", "fern"), "budget": "quick",
               "configs": {"main": ("edgs", "3dgs")},
@@ -301,8 +301,8 @@ PRESETS: dict[str, dict] = {
     "full": {"suites": tuple(SUITES), "scenes": ("lego", "fern", "dtu_scan24"), "budget": "full",
              "configs": {},
              "suite_scenes": {"motion": ("lego", "fern"), "components": ("lego", "fern"), "sweeps": ("lego",),
-                              "noise": ("lego",), "matchers": ("lego", "fern"), "inits": ("fern", "dtu_scan24"),
-                              "sparse": ("lego", "dtu_scan24")}},
+                              "noise": ("lego",), "matchers": ("lego", "fern"), "inits": ("fern",),
+                              "sparse": ("lego",)}},
 }
 
 
