@@ -248,8 +248,8 @@ def image_size(path: Path) -> tuple[int, int]:
         raise SceneError(f"{path}: unreadable image ({exc.__class__.__name__}: {exc})") from exc
 
 
-def read_image(path: Path, background=(1.0, 1.0, 1.0)) -> np.ndarray:
-    """Decode an image to float32 RGB (H, W, 3) in [0, 1]; RGBA is composited onto background."""
+def _decode(path: Path) -> np.ndarray:
+    """Decode an image file to float32 (H, W, C) in [0, 1], OpenCV channel order (BGR / BGRA)."""
     import cv2
 
     data = cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if path.is_file() else None
@@ -263,8 +263,14 @@ def read_image(path: Path, background=(1.0, 1.0, 1.0)) -> np.ndarray:
         img = data.astype(np.float32) / 65535.0
     else:
         img = data.astype(np.float32)
-    if img.ndim == 2:
-        img = np.repeat(img[..., None], 3, axis=2)
+    return img[..., None] if img.ndim == 2 else img
+
+
+def read_image(path: Path, background=(1.0, 1.0, 1.0)) -> np.ndarray:
+    """Decode an image to float32 RGB (H, W, 3) in [0, 1]; RGBA is composited onto background."""
+    img = _decode(path)
+    if img.shape[2] == 1:
+        img = np.repeat(img, 3, axis=2)
     if img.shape[2] == 4:
         rgb, alpha = img[..., 2::-1], img[..., 3:4]
         if background is not None:
@@ -311,21 +317,21 @@ class _ImageSource:
         Distorted sources are remapped like their colours."""
         import cv2
 
-        data = cv2.imread(str(self.path), cv2.IMREAD_UNCHANGED)
-        if data is None or data.ndim != 3 or data.shape[2] != 4:
+        img = _decode(self.path)
+        if img.shape[2] != 4:
             return None
-        scale = 65535.0 if data.dtype == np.uint16 else 255.0 if data.dtype == np.uint8 else 1.0
-        alpha = data[..., 3].astype(np.float32) / scale
-        if self.resize_to is not None and (alpha.shape[1], alpha.shape[0]) != tuple(self.resize_to):
-            alpha = cv2.resize(alpha, tuple(self.resize_to), interpolation=cv2.INTER_AREA)
+        alpha = self._resized(np.ascontiguousarray(img[..., 3]))
         if self.remap is not None:
             alpha = cv2.remap(alpha, *self.remap, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         return np.ascontiguousarray(np.clip(alpha, 0.0, 1.0))
 
     def _read_resized(self) -> np.ndarray:
+        return self._resized(read_image(self.path, self.background))
+
+    def _resized(self, img: np.ndarray) -> np.ndarray:
+        """img at the data factor's size (INTER_AREA), unchanged when already there."""
         import cv2
 
-        img = read_image(self.path, self.background)
         if self.resize_to is not None and (img.shape[1], img.shape[0]) != tuple(self.resize_to):
             img = cv2.resize(img, tuple(self.resize_to), interpolation=cv2.INTER_AREA)
         return img
