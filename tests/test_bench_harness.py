@@ -370,3 +370,25 @@ def test_stale_results_are_flagged_and_recomputed_on_request(tmp_path):
     assert runner.calls[2:] == ["main/alpha/edgs"]
     report_mod.write_report(md, [suite], store, ["alpha"], tmp_path / "fig", "cmd")
     assert "**Warning:**" not in md.read_text()
+
+
+def test_sparse_groups_share_one_panel_and_are_compared(tmp_path):
+    store = ResultStore(tmp_path / "bench")
+    run_suite(SUITES["sparse"], _specs()[:1], BUDGETS["tiny"], store, FakeRunner(), progress=False)
+    records = store.records("sparse", ["alpha"])
+    panels = {c.group: c.panel for c in SUITES["sparse"].configs}
+    lines = report_mod.sweep_lines(records, panels)
+    # EDGS and 3DGS over the number of training views: one panel, two lines of two points
+    assert list(lines) == ["training views"]
+    assert sorted(lines["training views"]) == [("alpha", "3DGS"), ("alpha", "EDGS")]
+    assert [x for x, _ in lines["training views"][("alpha", "EDGS")]] == [12, 24]
+    # without the mapping each group is its own panel
+    assert sorted(report_mod.sweep_lines(records)) == ["3DGS", "EDGS"]
+    md = tmp_path / "r.md"
+    report_mod.write_report(md, [SUITES["sparse"]], store, ["alpha"], tmp_path / "fig", "cmd")
+    text = md.read_text()
+    for views in (12, 24):
+        edgs = store.load("sparse", "alpha", f"edgs_{views}v")["metrics"]["psnr"]
+        base = store.load("sparse", "alpha", f"3dgs_{views}v")["metrics"]["psnr"]
+        fact = next(line for line in text.splitlines() if line.startswith(f"- sparse/alpha, {views} training views:"))
+        assert float(re.search(r"EDGS minus 3DGS ([+-][0-9.]+) dB", fact).group(1)) == pytest.approx(edgs - base, abs=0.005)

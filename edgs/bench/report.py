@@ -181,34 +181,60 @@ def plot_curves(records_by_scene: dict[str, list[dict]], config_order: list[str]
     return _save(fig, path)
 
 
-def plot_sweep(records: list[dict], path: Path, reference: str = "3dgs") -> Path | None:
-    """Metric against the swept value, one panel per (group, metric); one line per scene,
-    the reference configuration (3DGS) as a dashed line per scene."""
-    groups = sorted({r.get("group") for r in records if r.get("group") and r.get("x") is not None})
-    if not groups:
+def sweep_lines(records: list[dict], panels: dict[str, str] | None = None) -> dict[str, dict]:
+    """Sweep points by panel: {panel: {(scene, group): [(x, record), ...] sorted by x}}.
+
+    `panels` maps a group to the panel (x-axis) it is drawn in; groups without an entry get
+    their own panel, named after the group."""
+    panels = panels or {}
+    out: dict[str, dict] = {}
+    for r in records:
+        group = r.get("group")
+        if not group or r.get("x") is None or r.get("status") != "ok":
+            continue
+        line = out.setdefault(panels.get(group) or group, {}).setdefault((r["scene"], group), [])
+        line.append((r["x"], r))
+    for lines in out.values():
+        for pts in lines.values():
+            pts.sort(key=lambda p: p[0])
+    return out
+
+
+def plot_sweep(records: list[dict], path: Path, reference: str = "3dgs",
+               panels: dict[str, str] | None = None) -> Path | None:
+    """Metric against the swept value, one panel per (sweep panel, metric); one line per scene
+    and group, the reference configuration (3DGS) as a dashed line per scene."""
+    by_panel = sweep_lines(records, panels)
+    if not by_panel:
         return None
     names = ["psnr", "ssim", "lpips"]
     names = [m for m in names if any(_finite(metric(r, m)) for r in records if r.get("status") == "ok")]
     plt = _plt()
-    fig, axes = plt.subplots(len(names), len(groups), figsize=(4.2 * len(groups), 3.0 * len(names)), squeeze=False)
+    titles = sorted(by_panel)
+    fig, axes = plt.subplots(len(names), len(titles), figsize=(4.2 * len(titles), 3.0 * len(names)), squeeze=False)
     scenes = sorted({r["scene"] for r in records})
     colors = {s: f"C{i}" for i, s in enumerate(scenes)}
-    for j, group in enumerate(groups):
+    for j, title in enumerate(titles):
+        lines = by_panel[title]
+        groups = sorted({g for _, g in lines})
+        styles = {g: ("-o", "-s", "-^", "-D")[k % 4] for k, g in enumerate(groups)}
         for i, m in enumerate(names):
             ax = axes[i][j]
+            for (scene, group), pts in sorted(lines.items()):
+                xy = [(x, metric(r, m)) for x, r in pts if _finite(metric(r, m))]
+                if xy:
+                    label = scene if len(groups) == 1 else f"{scene}, {group}"
+                    ax.plot([p[0] for p in xy], [p[1] for p in xy], styles[group], color=colors[scene], label=label)
             for scene in scenes:
-                pts = sorted((r["x"], metric(r, m)) for r in records if r["scene"] == scene and r.get("group") == group
-                             and r.get("status") == "ok" and _finite(metric(r, m)))
-                if pts:
-                    ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o", color=colors[scene], label=scene)
                 ref = next((r for r in records if r["scene"] == scene and r["config"] == reference
                             and r.get("status") == "ok" and _finite(metric(r, m))), None)
                 if ref:
                     ax.axhline(metric(ref, m), color=colors[scene], ls="--", lw=1, label=f"{scene} 3DGS")
-            ax.set_xlabel(group)
+            ax.set_xlabel(title)
             ax.set_ylabel(m.upper())
             ax.grid(alpha=0.3)
-    axes[0][-1].legend(fontsize=7)
+            if i == 0 and (len(groups) > 1 or j == len(titles) - 1):
+                ax.legend(fontsize=7)
     fig.tight_layout()
     return _save(fig, path)
 
@@ -317,7 +343,8 @@ def suite_section(suite: Suite, store: ResultStore, scenes: list[str], figures_d
             lines += _time_to_target_lines(suite, by_scene, facts)
     elif suite.kind == "sweep":
         facts += _sweep_facts(suite, records)
-        fig = plot_sweep(records, figures_dir / f"{stem}_sweep.png")
+        panels = {c.group: c.panel for c in suite.configs if c.group and c.panel}
+        fig = plot_sweep(records, figures_dir / f"{stem}_sweep.png", panels=panels)
         if fig:
             lines += ["", f"![{suite.title}]({_rel(fig, report_dir)})"]
     elif suite.kind == "motion":
@@ -361,7 +388,8 @@ def _time_to_target_lines(suite: Suite, by_scene: dict, facts: list[str]) -> lis
 
 
 def _sweep_facts(suite: Suite, records: list[dict]) -> list[str]:
-    """Per scene and sweep: final PSNR at the smallest and the largest swept value."""
+    """Per scene and sweep: final PSNR at the smallest and the largest swept value; where groups
+    share a panel (EDGS and 3DGS over training views), their PSNR difference at each value."""
     facts = []
     ok = [r for r in records if r.get("status") == "ok" and r.get("x") is not None and _finite(metric(r, "psnr"))]
     for scene in sorted({r["scene"] for r in ok}):
@@ -372,6 +400,17 @@ def _sweep_facts(suite: Suite, records: list[dict]) -> list[str]:
             best = max(pts, key=lambda p: p[1])
             facts.append(f"{suite.name}/{scene}, {group}: PSNR {pts[0][1]:.2f} dB at {pts[0][0]:g}, "
                          f"{pts[-1][1]:.2f} dB at {pts[-1][0]:g} (best {best[1]:.2f} dB at {best[0]:g}).")
+    panels = {c.group: c.panel for c in suite.configs if c.group and c.panel}
+    for title, lines in sorted(sweep_lines(ok, panels).items()):
+        groups = sorted({g for _, g in lines})
+        if len(groups) != 2:
+            continue
+        for scene in sorted({s for s, _ in lines}):
+            first = {x: metric(r, "psnr") for x, r in lines.get((scene, groups[0]), [])}
+            second = {x: metric(r, "psnr") for x, r in lines.get((scene, groups[1]), [])}
+            for x in sorted(set(first) & set(second)):
+                facts.append(f"{suite.name}/{scene}, {x:g} {title}: {groups[1]} minus {groups[0]} "
+                             f"{second[x] - first[x]:+.2f} dB ({second[x]:.2f} vs {first[x]:.2f}).")
     return facts
 
 

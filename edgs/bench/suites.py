@@ -46,7 +46,9 @@ class BenchConfig:
         track_motion: record positions/colours of a fixed subset of Gaussians over training.
         requires: a capability the runner must have ("roma"), else the config is skipped.
         x: the value on the x-axis of a sweep plot; group: which sweep it belongs to;
-            x_from: take x from the resolved recipe instead ("edgs.num_refs": the actual count).
+            x_from: take x from the resolved recipe instead ("edgs.num_refs": the actual count);
+            panel: the x-axis label of the plot panel the group is drawn in (default: the group
+            itself); groups with the same panel share its axes, one line each.
     """
 
     name: str
@@ -66,6 +68,7 @@ class BenchConfig:
     x: float | None = None
     group: str = ""
     x_from: str = ""
+    panel: str = ""
 
     @property
     def needs_init_postprocess(self) -> bool:
@@ -237,9 +240,10 @@ def _sparse_configs() -> tuple[BenchConfig, ...]:
     for views in (12, 24):
         # supplement B: every training view is a reference, 2 NN, 50k matches (2.5x the default)
         out.append(BenchConfig(f"edgs_{views}v", f"EDGS, {views} views", train_views=views,
-                               matches_scale=2.5, init_options={"num_refs": views}, x=views, group="EDGS"))
+                               matches_scale=2.5, init_options={"num_refs": views}, x=views, group="EDGS",
+                               panel="training views"))
         out.append(BenchConfig(f"3dgs_{views}v", f"3DGS, {views} views", init="baseline", strategy="3dgs",
-                               train_views=views, x=views, group="3DGS"))
+                               train_views=views, x=views, group="3DGS", panel="training views"))
     return tuple(out)
 
 
