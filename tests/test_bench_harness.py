@@ -392,3 +392,22 @@ def test_sparse_groups_share_one_panel_and_are_compared(tmp_path):
         base = store.load("sparse", "alpha", f"3dgs_{views}v")["metrics"]["psnr"]
         fact = next(line for line in text.splitlines() if line.startswith(f"- sparse/alpha, {views} training views:"))
         assert float(re.search(r"EDGS minus 3DGS ([+-][0-9.]+) dB", fact).group(1)) == pytest.approx(edgs - base, abs=0.005)
+
+
+def test_estimate_counts_runs_left_and_not_the_skipped_ones(tmp_path):
+    from edgs.bench.runner import Job, estimate_seconds
+
+    store = ResultStore(tmp_path / "bench")
+    budget = BUDGETS["tiny"]
+    suite = SUITES["matchers"]
+    run_suite(select_configs(suite, ["default", "3dgs"]), _specs()[:1], budget, store, FakeRunner(), progress=False)
+    jobs = [Job(suite.name, _specs()[0], c, budget, tmp_path / c.name) for c in suite.configs]
+    finished = [r for r in store.records("matchers", ["alpha"]) if r.get("status") == "ok"]
+    per_run = sorted(r["seconds"]["init"] + r["seconds"]["train"] / r["steps"] * budget.steps for r in finished)
+    # dis and roma are left; with the fake runner's timings one run costs the median of the two finished
+    median = sum(per_run) / 2
+    available = estimate_seconds(jobs, store, {"roma": (True, "")})
+    missing = estimate_seconds(jobs, store, {"roma": (False, "no weights")})
+    assert available[1] == missing[1] == 0
+    assert available[0] == pytest.approx(2 * median, rel=0.02)
+    assert missing[0] == pytest.approx(median, rel=0.02)

@@ -106,7 +106,14 @@ def run(args) -> int:
                     jobs.append(job)
                     recipe = {k: v for k, v in job.recipe().items() if v not in (0, 0.0, 1, False) or k == "init"}
                     print(f"{s.name}/{spec.name}/{c.name}\t{budget.steps} steps\t{recipe}")
-        total, unknown = estimate_seconds(jobs, store)
+        from edgs.bench.trainer_runner import TrainerRunner
+
+        capabilities = TrainerRunner(device=args.device, progress=False).capabilities()
+        total, unknown = estimate_seconds(jobs, store, capabilities)
+        for need, (ok, reason) in sorted(capabilities.items()):
+            count = sum(1 for j in jobs if j.config.requires == need)
+            if count and not ok:
+                print(f"{count} jobs will be skipped: {reason}")
         unique = len({(j.scene.name, j.fingerprint()) for j in jobs})
         print(f"{len(jobs)} jobs, {unique} distinct runs; estimated {total / 60:.0f} min on this machine "
               f"from earlier runs in {args.out}"

@@ -302,11 +302,13 @@ def _base_record(job: Job, fp: str, command: str) -> dict:
     }
 
 
-def estimate_seconds(jobs: list[Job], store: ResultStore) -> tuple[float, int]:
+def estimate_seconds(jobs: list[Job], store: ResultStore,
+                     capabilities: dict | None = None) -> tuple[float, int]:
     """Predicted wall time of `jobs` from finished results in `store`: 0 for a job already
-    finished; else, per scene, the median of init + (train seconds per step) x steps + the
-    evaluation overhead over earlier runs of that scene; a recipe shared by several suites
-    counts once. Returns (seconds, runs without data)."""
+    finished or one that will be skipped (its `requires` is False in `capabilities`); else, per
+    scene, the median of init + (train seconds per step) x steps + the evaluation overhead over
+    earlier runs of that scene; a recipe shared by several suites counts once. Returns
+    (seconds, runs without data)."""
     import statistics
 
     per_scene: dict[str, list[tuple[float, float, float]]] = {}
@@ -323,6 +325,9 @@ def estimate_seconds(jobs: list[Job], store: ResultStore) -> tuple[float, int]:
         fp = job.fingerprint()
         if fp in seen or store.find_ok(job.scene.name, fp) is not None:
             continue  # the same recipe runs once (or has finished already)
+        need = job.config.requires
+        if need and capabilities is not None and not capabilities.get(need, (False, ""))[0]:
+            continue  # will be skipped at once
         seen.add(fp)
         samples = per_scene.get(job.scene.name)
         if not samples:
