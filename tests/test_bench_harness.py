@@ -376,8 +376,7 @@ def test_sparse_groups_share_one_panel_and_are_compared(tmp_path):
     store = ResultStore(tmp_path / "bench")
     run_suite(SUITES["sparse"], _specs()[:1], BUDGETS["tiny"], store, FakeRunner(), progress=False)
     records = store.records("sparse", ["alpha"])
-    panels = {c.group: c.panel for c in SUITES["sparse"].configs}
-    lines = report_mod.sweep_lines(records, panels)
+    lines = report_mod.sweep_lines(records, report_mod.sweep_panels(SUITES["sparse"]))
     # EDGS and 3DGS over the number of training views: one panel, two lines of two points
     assert list(lines) == ["training views"]
     assert sorted(lines["training views"]) == [("alpha", "3DGS"), ("alpha", "EDGS")]
@@ -403,7 +402,7 @@ def test_estimate_counts_runs_left_and_not_the_skipped_ones(tmp_path):
     run_suite(select_configs(suite, ["default", "3dgs"]), _specs()[:1], budget, store, FakeRunner(), progress=False)
     jobs = [Job(suite.name, _specs()[0], c, budget, tmp_path / c.name) for c in suite.configs]
     finished = [r for r in store.records("matchers", ["alpha"]) if r.get("status") == "ok"]
-    per_run = sorted(r["seconds"]["init"] + r["seconds"]["train"] / r["steps"] * budget.steps for r in finished)
+    per_run = [r["seconds"]["init"] + r["seconds"]["train"] / r["steps"] * budget.steps for r in finished]
     # dis and roma are left; with the fake runner's timings one run costs the median of the two finished
     median = sum(per_run) / 2
     available = estimate_seconds(jobs, store, {"roma": (True, "")})

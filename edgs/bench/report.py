@@ -181,6 +181,11 @@ def plot_curves(records_by_scene: dict[str, list[dict]], config_order: list[str]
     return _save(fig, path)
 
 
+def sweep_panels(suite: Suite) -> dict[str, str]:
+    """Group -> shared plot panel, for the suite's configurations that name one."""
+    return {c.group: c.panel for c in suite.configs if c.group and c.panel}
+
+
 def sweep_lines(records: list[dict], panels: dict[str, str] | None = None) -> dict[str, dict]:
     """Sweep points by panel: {panel: {(scene, group): [(x, record), ...] sorted by x}}.
 
@@ -343,8 +348,7 @@ def suite_section(suite: Suite, store: ResultStore, scenes: list[str], figures_d
             lines += _time_to_target_lines(suite, by_scene, facts)
     elif suite.kind == "sweep":
         facts += _sweep_facts(suite, records)
-        panels = {c.group: c.panel for c in suite.configs if c.group and c.panel}
-        fig = plot_sweep(records, figures_dir / f"{stem}_sweep.png", panels=panels)
+        fig = plot_sweep(records, figures_dir / f"{stem}_sweep.png", panels=sweep_panels(suite))
         if fig:
             lines += ["", f"![{suite.title}]({_rel(fig, report_dir)})"]
     elif suite.kind == "motion":
@@ -400,8 +404,7 @@ def _sweep_facts(suite: Suite, records: list[dict]) -> list[str]:
             best = max(pts, key=lambda p: p[1])
             facts.append(f"{suite.name}/{scene}, {group}: PSNR {pts[0][1]:.2f} dB at {pts[0][0]:g}, "
                          f"{pts[-1][1]:.2f} dB at {pts[-1][0]:g} (best {best[1]:.2f} dB at {best[0]:g}).")
-    panels = {c.group: c.panel for c in suite.configs if c.group and c.panel}
-    for title, lines in sorted(sweep_lines(ok, panels).items()):
+    for title, lines in sorted(sweep_lines(ok, sweep_panels(suite)).items()):
         groups = sorted({g for _, g in lines})
         if len(groups) != 2:
             continue
