@@ -21,6 +21,23 @@ def sh0_to_rgb(sh0: torch.Tensor) -> torch.Tensor:
     return sh0 * SH_C0 + 0.5
 
 
+def knn_scales(points, k: int = 3):
+    """The 3DGS initial scale of (N, 3) float points: (N,) numpy RMS distance to the k nearest
+    other points, floored at 1e-7 of the cloud's extent so duplicates keep a positive scale
+    (0.01 for a single point)."""
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    points = np.asarray(points)
+    if len(points) < 2:
+        return np.full(len(points), 0.01)
+    k = min(k, len(points) - 1)
+    dist, _ = cKDTree(points).query(points, k=k + 1, workers=-1)
+    rms = np.sqrt((dist[:, 1:] ** 2).mean(axis=1))
+    extent = float(np.ptp(points, axis=0).max())
+    return np.maximum(rms, 1e-7 * extent if extent > 0 else 1e-7)
+
+
 @dataclass
 class Gaussians:
     """N Gaussians in the trainer's parametrisation (the 3DGS .ply one).

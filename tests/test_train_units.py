@@ -171,3 +171,26 @@ def test_checkpoint_atomic_and_errors(tmp_path):
         load_checkpoint(tmp_path / "broken.pt")
     with pytest.raises(EdgsError, match="not found"):
         load_checkpoint(tmp_path / "missing.pt")
+
+
+def test_knn_scales_match_a_brute_force_reference():
+    import numpy as np
+
+    from edgs.gaussians import knn_scales
+
+    rng = np.random.default_rng(3)
+    pts = rng.normal(size=(300, 3)) * np.array([1.0, 2.0, 0.5])
+    pts[1] = pts[0]  # a duplicate pair
+    pts[2] = pts[0]
+    d = np.linalg.norm(pts[:, None] - pts[None], axis=-1)
+    np.fill_diagonal(d, np.inf)
+    expected = np.sqrt((np.sort(d, axis=1)[:, :3] ** 2).mean(axis=1))
+    got = knn_scales(pts)
+    np.testing.assert_allclose(got[3:], expected[3:], rtol=1e-12)
+    # the triple's nearest three include two at distance 0: still positive and above the floor
+    extent = np.ptp(pts, axis=0).max()
+    np.testing.assert_allclose(got[:3], np.maximum(expected[:3], 1e-7 * extent), rtol=1e-12)
+    assert (got > 0).all()
+    np.testing.assert_array_equal(knn_scales(pts[:1]), [0.01])
+    two = knn_scales(np.array([[0.0, 0, 0], [3.0, 4.0, 0]]))
+    np.testing.assert_allclose(two, [5.0, 5.0])

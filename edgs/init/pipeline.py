@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 import torch
 
-from edgs.gaussians import SH_C0, Gaussians, num_sh_bases
+from edgs.gaussians import SH_C0, Gaussians, knn_scales, num_sh_bases
 from edgs.init.config import InitConfig
 from edgs.init.neighbours import nearest_neighbours, select_reference_views
 from edgs.init.sampling import pass_mask, sample_pixels, sampling_weights
@@ -384,25 +384,13 @@ def assemble(parts: list[ReferencePoints], config: InitConfig) -> Gaussians:
     sh = np.concatenate([p.sh for p in parts])
     scales = np.concatenate([p.scales for p in parts])
     if config.scale_knn is not None:
-        scales = np.minimum(scales, config.scale_knn * knn_distance(means))
+        scales = np.minimum(scales, config.scale_knn * knn_scales(means))
     rgb = np.concatenate([p.colors for p in parts])
     sh = torch.from_numpy(sh.astype(np.float32, copy=False))
     g = Gaussians.create(torch.from_numpy(means), torch.from_numpy(rgb).float(), torch.from_numpy(scales).float(),
                          opacity=config.opacity, sh_degree=3, shN=sh[:, 1:])
     g.sh0 = sh[:, :1].contiguous()
     return g
-
-
-def knn_distance(points: np.ndarray, k: int = 3) -> np.ndarray:
-    """(N,) RMS distance of each point to its k nearest other points (the 3DGS scale rule),
-    floored at 1e-7 of the cloud's extent so duplicates keep a positive scale."""
-    from scipy.spatial import cKDTree
-
-    if len(points) <= k:
-        return np.full(len(points), max(float(np.ptp(points, axis=0).max()) if len(points) > 1 else 1.0, 1e-7))
-    dist, _ = cKDTree(points).query(points, k=k + 1, workers=-1)
-    rms = np.sqrt((dist[:, 1:] ** 2).mean(axis=1))
-    return np.maximum(rms, 1e-7 * float(np.ptp(points, axis=0).max()))
 
 
 def pointcloud_gaussians(scene: Scene, points: np.ndarray, colors: np.ndarray, config: InitConfig,

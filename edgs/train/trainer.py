@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from edgs.errors import EdgsError
-from edgs.gaussians import Gaussians, num_sh_bases
+from edgs.gaussians import Gaussians, knn_scales, num_sh_bases
 from edgs.io.checkpoint import latest_checkpoint, load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from edgs.train import schedules
 from edgs.train.config import TrainConfig, save_config, to_dict
@@ -85,18 +85,6 @@ def seed_everything(seed: int) -> None:
 
 
 # -- initialisation ---------------------------------------------------------------------
-def knn_scales(points: np.ndarray, k: int = 3) -> np.ndarray:
-    """3DGS initial scale: sqrt of the mean squared distance to the k nearest neighbours (N,)."""
-    from scipy.spatial import cKDTree
-
-    if len(points) < 2:
-        return np.full(len(points), 0.01)
-    k = min(k, len(points) - 1)
-    dist, _ = cKDTree(points).query(points, k=k + 1)
-    d2 = (dist[:, 1:] ** 2).mean(axis=1)
-    return np.sqrt(np.maximum(d2, 1e-14))
-
-
 def points_to_gaussians(points: np.ndarray, colors01: np.ndarray, opacity: float, sh_degree: int) -> Gaussians:
     scales = torch.from_numpy(knn_scales(points)).float()
     return Gaussians.create(torch.from_numpy(points).float(), torch.from_numpy(colors01).float(), scales,
