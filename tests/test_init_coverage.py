@@ -87,35 +87,123 @@ def test_loader_reads_alpha_at_the_data_factor(tmp_path):
     assert load_scene(tmp_path / "s" / "colmap").alpha(0) is None
 
 
-def test_hole_samples_continue_the_nearest_matched_depth(generated):
+def test_hole_candidates_start_at_the_nearest_matched_depth(generated):
+    from edgs.init.holes import hole_candidates
+
     scene, _ = generated
-    ref, nb = scene.train_ids[3], scene.train_ids[4]
-    matches = [PixelmapDISMatcher().match(scene.image(ref), scene.image(nb))]
-    cfg = InitConfig(samples_per_reference=1000, fill_holes=0.25, tau_proj_px=0.3, scale_knn=None)
-    rp = process_reference(scene, ref, [nb], matches, cfg, np.random.default_rng(0), StageTimer())
-    n_fill, n_matched = rp.stats["filled"], rp.stats["sampled"]
-    holes = rp.stats["pixels"] - rp.stats["passing"]
-    assert n_fill == round(0.25 * n_matched * holes / rp.stats["passing"]) and n_fill > 20
-    cam = scene.cameras[ref]
-    w = cam.width
-    matched_pix, fill_pix = rp.pixels[:n_matched], rp.pixels[n_matched:]
-    assert len(np.intersect1d(matched_pix, fill_pix)) == 0
-    uv, z = project(cam.projection, rp.points[n_matched:])
-    centres = np.stack([fill_pix % w + 0.5, fill_pix // w + 0.5], 1)
-    np.testing.assert_allclose(uv, centres, atol=1e-6)  # on the pixel's ray
-    # depth = that of the nearest passing pixel (brute force over the passing pixels we know)
-    full = process_reference(scene, ref, [nb], matches, dataclasses.replace(cfg, samples_per_reference=10**9,
-                             fill_holes=0.0), np.random.default_rng(0), StageTimer())
-    known = full.pixels
-    _, known_z = project(cam.projection, full.points)
-    kx, ky = known % w, known // w
-    far = np.percentile(known_z, 90)
-    for p, zp in list(zip(fill_pix, z))[:25]:
+    cam = scene.cameras[scene.train_ids[3]]
+    rng = np.random.default_rng(0)
+    h, w = cam.height, cam.width
+    covered = np.zeros(h * w, bool)
+    covered[rng.choice(h * w, 2000, replace=False)] = True
+    depth = np.where(covered, rng.uniform(2.0, 4.0, h * w), 0.0)
+    c = hole_candidates(cam, scene.image(scene.train_ids[3]), covered, depth, None, 300, rng)
+    assert len(c.pixels) == 300 and not covered[c.pixels].any()
+    ky, kx = np.divmod(np.flatnonzero(covered), w)
+    for p, z0 in list(zip(c.pixels, c.depths[:, 0]))[:40]:
         d2 = (kx - p % w) ** 2 + (ky - p // w) ** 2
-        assert np.isclose(zp, np.maximum(known_z[d2 == d2.min()], far), rtol=1e-6).any()
-    sigma = rp.scales[n_matched:] * (0.5 * (cam.fx + cam.fy)) / z
-    np.testing.assert_allclose(sigma, cfg.scale_k / np.sqrt(0.25), rtol=1e-5)
-    assert np.all(rp.sh[n_matched:, 1:] == 0)
+        assert np.isclose(z0, depth[np.flatnonzero(covered)][d2 == d2.min()]).any()
+    # every candidate lies on the pixel's ray at its camera depth
+    for k in (0, 5, c.depths.shape[1] - 1):
+        uv, z = project(cam.projection, c.points(c.depths[:, k]))
+        np.testing.assert_allclose(uv, np.stack([c.pixels % w + 0.5, c.pixels // w + 0.5], 1), atol=1e-6)
+        np.testing.assert_allclose(z, c.depths[:, k], rtol=1e-9)
+    assert c.depths[:, 1:].min() < 2.0 and c.depths[:, 1:].max() > 4.0  # the sweep spans the matched range
+
+
+def _plane_world(texture):
+    """Cameras around the plane z = 5 (normal towards -z) and exact renders of `texture(x, y)`."""
+    from edgs.scene.cameras import Camera, look_at
+
+    cams = {}
+    for i, (x, y) in enumerate([(0, 0), (0.8, 0.1), (-0.7, 0.3), (0.2, -0.8)]):
+        w2c = look_at(np.array([x, y, 0.0]), np.array([0.0, 0.0, 5.0]), up=(0.0, -1.0, 0.0))
+        cams[i] = Camera(f"v{i}", 64, 48, 60.0, 60.0, 32.0, 24.0, w2c)
+
+    def image(i):
+        cam = cams[i]
+        gx, gy = np.meshgrid(np.arange(cam.width) + 0.5, np.arange(cam.height) + 0.5)
+        d = np.stack([(gx - cam.cx) / cam.fx, (gy - cam.cy) / cam.fy, np.ones_like(gx)], -1) @ cam.camera_to_world[:3, :3].T
+        t = (5.0 - cam.center[2]) / d[..., 2]
+        X = cam.center + d * t[..., None]
+        return texture(X[..., 0], X[..., 1]).astype(np.float32)
+
+    return cams, image
+
+
+def test_view_votes_front_behind_and_colour():
+    from edgs.init.holes import view_votes
+
+    cams, image = _plane_world(lambda x, y: np.full(x.shape + (3,), 0.3))
+    cam = cams[0]
+    zbuf = np.full((48, 64), np.inf, np.float32)
+    zbuf[:, :32] = 2.0  # matched surface at depth 2 on the left half
+    rays = {"left": np.array([-0.2, 0.0, 1.0]), "right": np.array([0.2, 0.0, 1.0])}
+    points = np.array([rays["left"] * 1.0, rays["left"] * 3.0, rays["right"] * 1.0, [5.0, 0.0, 1.0], [0, 0, -1.0]])
+    points = points @ cam.camera_to_world[:3, :3].T + cam.center
+    colours = np.array([[0.3] * 3, [0.3] * 3, [0.5] * 3, [0.3] * 3, [0.3] * 3])
+    votes = view_votes(cam, image(0), zbuf, points, colours, 0.05)
+    assert votes[0] == 1.0                    # hides the matched surface
+    assert np.isnan(votes[1])                 # occluded by it: no vote
+    assert votes[2] == pytest.approx(0.2, abs=1e-6)  # free: colour difference
+    assert np.isnan(votes[3]) and np.isnan(votes[4])  # outside the image, behind the camera
+
+
+def test_gate_holes_finds_the_plane_on_texture_and_follows_the_prior_on_flat_colour():
+    from edgs.init.holes import HoleCandidates, MatchedDepth, gate_holes, pixel_rays
+
+    stripes = lambda x, y: np.stack([0.5 + 0.4 * np.sin(7 * x), 0.5 + 0.4 * np.cos(5 * y), 0.5 + 0 * x], -1)  # noqa: E731
+    for texture, flat in ((stripes, False), (lambda x, y: np.full(x.shape + (3,), 0.8), True)):
+        cams, image = _plane_world(texture)
+        ref = cams[0]
+        rng = np.random.default_rng(0)
+        pix = rng.choice(64 * 48, 200, replace=False)
+        rays = pixel_rays(ref, pix)
+        true_z = (5.0 - ref.center[2]) / rays[:, 2]  # camera depth of the plane along each ray
+        sweep = np.geomspace(2.0, 12.0, 25)
+        prior = true_z * 0.7
+        depths = np.concatenate([prior[:, None], np.broadcast_to(sweep, (200, 25)), true_z[:, None]], 1)
+        colours = image(0).reshape(-1, 3)[pix]
+        c = HoleCandidates(pix, rays, depths, colours.astype(np.float64), ref.center, 60.0)
+        nothing = MatchedDepth(cams, np.zeros((0, 3)))
+        kept, points = gate_holes(c, [1, 2, 3], cams, image, nothing, colour_tolerance=0.05)
+        z = project(ref.projection, points)[1]
+        if flat:  # every depth is consistent with a flat colour: the prior (the surroundings) decides
+            # (near the border the prior's point leaves some views: too few votes, the next depth wins)
+            assert kept.all() and np.mean(np.isclose(z, prior)) > 0.8
+        else:
+            assert kept.mean() > 0.9 and np.median(np.abs(z / true_z[kept] - 1)) < 0.02
+    # the same textured plane, but a matched surface at depth 3 in front of it in view 1 hides nothing
+    # at the true depth, while candidates in front of that surface are refused there
+    cams, image = _plane_world(stripes)
+    wall = MatchedDepth(cams, np.zeros((0, 3)))
+    wall.maps[1] = np.full((48, 64), 3.0, np.float32)
+    kept2, points2 = gate_holes(c, [1, 2, 3], cams, image, wall, colour_tolerance=0.05)
+    assert kept2.sum() <= kept.sum()
+
+
+def test_fill_holes_in_the_pipeline_keeps_points_near_the_true_surface(generated):
+    from edgs.init.pipeline import matched_gaussians
+
+    scene, world = generated
+    cfg = InitConfig(num_references=3, samples_per_reference=1000, fill_holes=0.5, tau_proj_px=0.3, scale_knn=None)
+    parts, _, _ = matched_gaussians(scene, cfg, False, StageTimer())
+    errors, filled = [], 0
+    for part in parts:
+        n_matched, n_fill = part.stats["sampled"], part.stats["filled"]
+        assert n_fill + part.stats["fill_rejected"] > 0 and len(part.points) == n_matched + n_fill
+        filled += n_fill
+        cam = scene.cameras[part.reference]
+        true_depth = world.render(cam, supersample=1)[1].reshape(-1)
+        uv, z = project(cam.projection, part.points[n_matched:])
+        pix = part.pixels[n_matched:]
+        np.testing.assert_allclose(uv, np.stack([pix % cam.width + 0.5, pix // cam.width + 0.5], 1), atol=1e-5)
+        errors.append(np.abs(z / true_depth[pix] - 1))
+        sigma = part.scales[n_matched:] * (0.5 * (cam.fx + cam.fy)) / z
+        np.testing.assert_allclose(sigma, cfg.scale_k / np.sqrt(0.5), rtol=1e-5)
+        assert np.all(part.sh[n_matched:, 1:] == 0) and not part.neighbour_used[n_matched:].any()
+    errors = np.concatenate(errors)
+    assert filled > 50 and np.median(errors) < 0.03, (filled, np.median(errors))
 
 
 def test_knn_scale_is_capped_by_the_pixel_rule(generated):

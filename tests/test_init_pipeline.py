@@ -179,6 +179,23 @@ def test_cli_writes_ply_json_and_png(generated_scene_dir, tmp_path):
     assert np.median(d) < 0.005 * np.linalg.norm(np.asarray(hi) - np.asarray(lo))  # world frame
     assert (out / "init_matches.png").stat().st_size > 10_000
     assert not list(out.glob("*.tmp*"))
+    # matching report: coverage and epipolar error per reference and in total (exact poses: tiny error)
+    (ref_stats,) = summary["info"]["per_reference"].values()
+    assert summary["matching"]["coverage"] == pytest.approx(ref_stats["coverage"])
+    assert 0.3 < ref_stats["coverage"] <= 1.0 and ref_stats["passing"] / ref_stats["pixels"] == pytest.approx(
+        ref_stats["coverage"])
+    assert summary["matching"]["epipolar_median_px"] < 0.3 and summary["matching"]["epipolar_p90_px"] < 2.0
+    # step-0 quality on training views: the PSNR of the init.ply rendered independently here
+    from edgs.scene.loaders import load_scene
+    from edgs.train.rendering import gaussians_to_params, render_image
+
+    step0 = summary["step0_train"]
+    scene = load_scene(generated_scene_dir.root / "colmap")
+    params = gaussians_to_params(g, "cpu")
+    for view, psnr in zip(step0["views"], step0["psnr_per_view"]):
+        image = render_image(params, scene.cameras[view], 0, np.zeros(3)).numpy()
+        assert psnr == pytest.approx(-10 * np.log10(np.mean((image - scene.image(view)) ** 2)), abs=0.02)
+    assert 0.0 < step0["mean_alpha"] < 1.0 and len(step0["views"]) == 8
     assert main(["init", str(tmp_path / "missing"), "--out", str(out)]) == 2
     # the coverage options reach the config
     out2 = tmp_path / "init2"
@@ -214,3 +231,36 @@ def test_point_cloud_instead_of_matching(generated, tmp_path):
     ok = np.isfinite(seen)
     ratio = torch.exp(g.log_scales[:, 0]).numpy()[ok] / (InitConfig().scale_k * seen[ok])
     assert np.median(np.abs(ratio - 1)) < 1e-3 and (np.abs(ratio - 1) < 0.05).mean() > 0.9
+
+
+def test_sample_image_is_bilinear_for_more_points_than_cv2_remap_takes_in_one_row():
+    """70 000 points (cv2.remap maps must stay under 32 767 per side) against a float64 bilinear reference."""
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    image = rng.random((20, 30, 3)).astype(np.float32)
+    uv = rng.uniform([0.5, 0.5], [29.5, 19.5], size=(70_000, 2))
+    x, y = uv[:, 0] - 0.5, uv[:, 1] - 0.5
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    x1, y1 = np.minimum(x0 + 1, 29), np.minimum(y0 + 1, 19)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    im = image.astype(np.float64)
+    truth = ((1 - fx) * (1 - fy) * im[y0, x0] + fx * (1 - fy) * im[y0, x1]
+             + (1 - fx) * fy * im[y1, x0] + fx * fy * im[y1, x1])
+    out = sample_image(image, uv)
+    assert out.shape == (70_000, 3)
+    assert np.abs(out - truth).max() < 2e-3  # cv2 uses 5-bit sub-pixel interpolation weights
+    assert sample_image(image, np.zeros((0, 2))).shape == (0, 3)
+
+
+def test_match_stats_known_answers():
+    from edgs.init.pipeline import match_stats
+
+    passes = np.array([[True, False, False, True], [True, True, False, False]])
+    epipolar = np.array([[0.1, 9.0, 9.0, 0.3], [0.2, 0.5, 9.0, 9.0]])
+    st = match_stats(passes, epipolar, None)
+    assert st["coverage"] == pytest.approx(0.75)
+    assert st["epipolar_median_px"] == pytest.approx(0.25)  # of 0.1, 0.3, 0.2, 0.5
+    assert st["epipolar_p90_px"] == pytest.approx(np.percentile([0.1, 0.3, 0.2, 0.5], 90))
+    foreground = np.array([True, True, False, False])
+    assert match_stats(passes & foreground, epipolar, foreground)["coverage"] == pytest.approx(1.0)

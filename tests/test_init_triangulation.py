@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from edgs.init.triangulation import (
-    in_front, project, refine_multiview, reprojection_error, triangulate_pair, triangulate_views,
+    epipolar_distance, fundamental_matrix, in_front, project, refine_multiview, reprojection_error, triangulate_pair, triangulate_views,
 )
 from edgs.scene.cameras import Camera
 
@@ -118,3 +118,23 @@ def test_multiview_refinement_reduces_reprojection_error_under_noise():
     ref = np.array([minimize(sse_one, X0[i], args=(i,), method="Nelder-Mead",
                              options={"xatol": 1e-10, "fatol": 1e-14, "maxiter": 4000}).x for i in range(5)])
     assert np.abs(X1[:5] - ref).max() < 1e-5
+
+
+def test_epipolar_distance_zero_for_true_matches_and_exact_for_displaced_ones():
+    rng = np.random.default_rng(1)
+    a, b, _ = _cams()
+    pts = rng.uniform(-1, 1, (300, 3))
+    uva, _ = a.project(pts)
+    uvb, _ = b.project(pts)
+    F = fundamental_matrix(a, b)
+    assert np.abs(epipolar_distance(F, uva, uvb)).max() < 1e-6
+    # move each match by a known amount perpendicular to its epipolar line (the line through
+    # the true match and the epipole's image of a second point on the same ray)
+    far, _ = b.project(a.center + 3.0 * (pts - a.center))
+    along = (far - uvb) / np.linalg.norm(far - uvb, axis=1, keepdims=True)
+    normal = np.stack([-along[:, 1], along[:, 0]], axis=1)
+    shift = rng.uniform(0.1, 5.0, len(pts))
+    d = epipolar_distance(F, uva, uvb + normal * shift[:, None])
+    assert np.allclose(d, shift, atol=1e-6)
+    # moving along the line leaves the distance at zero
+    assert np.abs(epipolar_distance(F, uva, uvb + along * shift[:, None])).max() < 1e-6

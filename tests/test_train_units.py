@@ -34,7 +34,23 @@ def test_scaled_thresholds():
     cfg = merge(TrainConfig(), {"steps": 3000, "scale_schedule": True})
     assert cfg.scaled_step(8000) == 800 and cfg.scaled_step(15000) == 1500
     assert cfg.scaled_step(cfg.sh_degree_interval) == 100  # the trainer's SH interval under scale_schedule
-    assert merge(TrainConfig(), {"steps": 3000}).scaled_step(8000) == 8000
+    assert merge(TrainConfig(), {"steps": 3000}).scaled_step(8000) == 800  # scaled by default
+    assert merge(TrainConfig(), {"steps": 3000, "scale_schedule": False}).scaled_step(8000) == 8000
+
+
+def test_scale_schedule_flag_defaults_on_and_can_be_turned_off():
+    import argparse
+
+    from edgs.train import commands
+
+    parser = argparse.ArgumentParser()
+    sub = parser.add_subparsers()
+    commands.add_parser(sub)
+    on = commands.config_from_args(parser.parse_args(["train", "s", "--out", "o", "--steps", "3000"]))
+    off = commands.config_from_args(parser.parse_args(["train", "s", "--out", "o", "--steps", "3000",
+                                                       "--no-scale-schedule"]))
+    assert on.scale_schedule and on.scaled_step(15_000) == 1500 and on.scaled_step(on.sh_degree_interval) == 100
+    assert not off.scale_schedule and off.scaled_step(15_000) == 15_000
 
 
 # -- MCMC relocation ----------------------------------------------------------------------

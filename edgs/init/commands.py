@@ -1,8 +1,10 @@
 """`edgs init SCENE --out DIR`: EDGS initialisation of a scene folder.
 
 Writes DIR/init.ply (3DGS .ply, the scene's world frame), DIR/init.json
-({"num_gaussians", "seconds", "config", "info"}) and DIR/init_matches.png (the matches
-and confidences of the first reference view). All writes are atomic.
+({"num_gaussians", "seconds", "config", "matching" (coverage and epipolar distance over the
+references), "step0_train" (PSNR and mean alpha of the init rendered at SH degree 0 on
+training views), "info" (with "per_reference" stats)}) and DIR/init_matches.png (the matches,
+confidences and coverage of the first reference view). All writes are atomic.
 """
 from __future__ import annotations
 
@@ -46,7 +48,14 @@ def add_parser(subparsers) -> None:
     p.add_argument("--no-alpha-mask", action="store_true",
                    help="also sample the background of RGBA images and keep points outside the visual hull")
     p.add_argument("--fill-holes", type=float, default=d.fill_holes,
-                   help="relative density of samples on unmatched pixels (0 = the paper: none)")
+                   help="relative density of samples on unmatched pixels, depth chosen by the colours of the "
+                        "nearest views (0 = the paper: none)")
+    p.add_argument("--fill-colour-tolerance", type=float, default=d.fill_colour_tolerance,
+                   help="mean |RGB| difference under which a view agrees with a hole sample")
+    p.add_argument("--tau-epipolar-px", type=float, default=None,
+                   help="also reject matches farther than this from their epipolar line (px); default off")
+    p.add_argument("--quality-views", type=int, default=8,
+                   help="training views rendered from the init for its step-0 PSNR and mean alpha in init.json")
     p.add_argument("--roma-weights", default=None, help="roma_outdoor.pth (or EDGS_ROMA_WEIGHTS)")
     p.add_argument("--dinov2-weights", default=None, help="dinov2_vitl14_pretrain.pth (or EDGS_DINOV2_WEIGHTS)")
     p.add_argument("--point-cloud", default=None, help=".ply with colours used instead of matching")
@@ -69,7 +78,8 @@ def config_from_args(args: argparse.Namespace):
         sampling=args.sampling, samples_per_reference=args.samples, multiview_refine=args.multiview,
         fit_sh=not args.no_sh, sh_rest_mode=args.sh_rest_mode, scale_k=args.scale_k,
         scale_knn=args.scale_knn if args.scale_knn else None, use_alpha_mask=not args.no_alpha_mask,
-        fill_holes=args.fill_holes, device=args.device, seed=args.seed,
+        fill_holes=args.fill_holes, fill_colour_tolerance=args.fill_colour_tolerance,
+        tau_epipolar_px=args.tau_epipolar_px, device=args.device, seed=args.seed,
     )
 
 
@@ -97,7 +107,16 @@ def save_match_plot(path: Path, scene, preview: dict) -> None:
     best = np.max(np.stack(preview["confidences"]), axis=0)
     axes[0, 1].imshow(best, vmin=0, vmax=1, cmap="viridis")
     axes[0, 1].set_title("max confidence over neighbours")
-    axes[0, 2].axis("off")
+    covered = preview.get("covered")
+    if covered is None:
+        axes[0, 2].axis("off")
+    else:
+        shade = scene.image(ref)[..., :3] * 0.35
+        shade[covered.reshape(cam.height, cam.width)] = (0.2, 0.9, 0.3)
+        axes[0, 2].imshow(shade)
+        st = preview.get("stats", {})
+        axes[0, 2].set_title(f"matched (green): {100 * st.get('coverage', covered.mean()):.0f} %, epipolar "
+                             f"{st.get('epipolar_median_px', float('nan')):.2f} / {st.get('epipolar_p90_px', float('nan')):.2f} px")
     for row, (j, warp, conf) in enumerate(zip(nbs, preview["warps"], preview["confidences"]), start=1):
         nb = scene.cameras[j]
         axes[row, 0].imshow(scene.image(j))
@@ -127,15 +146,28 @@ def run_init(args: argparse.Namespace) -> int:
     config = config_from_args(args)
     config.validate()
     scene = load_scene(args.scene, format=args.format, data_factor=args.data_factor, test_every=args.test_every)
-    result = initialize(scene, config, progress=not args.quiet)
+    from edgs.train.trainer import resolve_background
+
+    from edgs.init.report import evenly_spaced, render_quality
+    from edgs.train.rendering import gaussians_to_params
+
+    background = resolve_background("auto", scene)
+    result = initialize(scene, config, progress=not args.quiet, background=background)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     write_ply(out / "init.ply", result.gaussians)
-    info = {k: v for k, v in result.info.items() if k != "per_reference"}
+    step0 = render_quality(gaussians_to_params(result.gaussians, "cpu"), scene,
+                           evenly_spaced(scene.train_ids, args.quality_views), background)
     summary = {"num_gaussians": len(result.gaussians), "seconds": dict(result.seconds), "config": config.to_dict(),
-               "info": info}
+               "matching": result.info.get("matching", {}), "step0_train": step0, "info": result.info}
     _write_text_atomic(out / "init.json", json.dumps(summary, indent=2))
     if result.preview is not None:
         save_match_plot(out / "init_matches.png", scene, result.preview)
+    m = result.info.get("matching", {})
     print(f"edgs init: {len(result.gaussians)} Gaussians in {result.seconds['total']:.1f} s -> {out / 'init.ply'}")
+    if m:
+        print(f"  coverage {100 * m['coverage']:.1f} % of reference pixels, epipolar distance of accepted matches "
+              f"median {m['epipolar_median_px']:.2f} px / p90 {m['epipolar_p90_px']:.2f} px, filled {m['filled']}")
+    print(f"  step-0 render of {len(step0['views'])} training views: PSNR {step0['psnr']:.2f} dB, "
+          f"mean alpha {step0['mean_alpha']:.3f}")
     return 0

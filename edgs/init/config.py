@@ -44,6 +44,10 @@ class InitConfig:
     Sampling (paper Sec. 3.4):
         tau_corr: confidence threshold (paper 0.05).
         tau_proj_ndc / tau_proj_px: reprojection threshold, see the module docstring.
+        tau_epipolar_px: when set, a match must also lie within this distance (px) of
+            its epipolar line in the neighbour (the known poses). None = off (the
+            reprojection test already bounds it: the two-view DLT error is about half the
+            epipolar distance).
         use_confidence_filter, use_reprojection_filter, sampling: ablation switches
             ("uniform" = the paper, "confidence" = proportional to confidence).
         samples_per_reference: M (paper 20k).
@@ -54,9 +58,14 @@ class InitConfig:
             (outside the visual hull) are dropped too. Not in the paper.
         fill_holes: density (relative to the matched samples) of extra samples drawn
             from the reference's pixels that no neighbour matched (textureless walls,
-            sky, backdrops). Each gets the depth of the nearest matched pixel (at least
-            the 90th percentile of the matched depths), the reference colour (DC only) and a sigma 1/sqrt(fill_holes) times larger, so
-            the init covers the whole image. 0 = the paper (unmatched pixels get nothing).
+            sky, backdrops). Each gets a few candidate depths (the nearest matched
+            pixel's, x0.8 and x1.25, quantiles of the matched depths); the candidate that
+            the reference's `fill_gate_views` nearest training views see in the most
+            similar colour (mean |RGB| difference below `fill_colour_tolerance`), without
+            hiding matched surface in any of them, wins; samples that no candidate
+            explains are dropped (edgs/init/holes.py). Kept samples get the reference
+            colour (DC only) and a sigma 1/sqrt(fill_holes) times larger. 0 = the paper
+            (unmatched pixels get nothing).
         multiview_refine: re-solve points that pass in several neighbours over all their
             views (DLT + Gauss-Newton on the pixel error). Off by default: on generated
             scenes it did not improve accuracy (94.5 % vs 94.7 % of points within 0.5 %
@@ -97,12 +106,15 @@ class InitConfig:
     tau_corr: float = 0.05
     tau_proj_ndc: float = 0.01
     tau_proj_px: float | None = None
+    tau_epipolar_px: float | None = None
     use_confidence_filter: bool = True
     use_reprojection_filter: bool = True
     sampling: str = "uniform"
     samples_per_reference: int = 20_000
     use_alpha_mask: bool = True
     fill_holes: float = 0.0
+    fill_colour_tolerance: float = 0.1
+    fill_gate_views: int = 48
     multiview_refine: bool = False
     fit_sh: bool = True
     sh_degree: int = 3
@@ -130,6 +142,9 @@ class InitConfig:
             (0.0 < self.opacity < 1.0, "opacity must be in (0, 1)"),
             (self.scale_k > 0, "scale_k must be > 0"),
             (0.0 <= self.fill_holes <= 1.0, "fill_holes must be in [0, 1]"),
+            (self.tau_epipolar_px is None or self.tau_epipolar_px > 0, "tau_epipolar_px must be > 0"),
+            (self.fill_colour_tolerance > 0, "fill_colour_tolerance must be > 0"),
+            (self.fill_gate_views >= 1, "fill_gate_views must be >= 1"),
             (self.match_max_side is None or self.match_max_side >= 32, "match_max_side must be >= 32"),
             (self.matcher != "pointcloud" or bool(self.point_cloud), "matcher 'pointcloud' needs point_cloud=PATH"),
         ]

@@ -12,13 +12,17 @@ import cv2
 import numpy as np
 import torch
 
-from edgs.gaussians import SH_C0, Gaussians, knn_scales, num_sh_bases
+from edgs.gaussians import SH_C0, Gaussians, knn_scales, num_sh_bases, rgb_to_sh0
 from edgs.init.config import InitConfig
+from edgs.init.holes import HoleCandidates, MatchedDepth, gate_holes, hole_candidates
 from edgs.init.neighbours import nearest_neighbours, select_reference_views
+from edgs.init.pixels import pixel_centres, sample_image
+from edgs.init.report import matching_summary
 from edgs.init.sampling import pass_mask, sample_pixels, sampling_weights
 from edgs.init.sh_fit import fit_sh
 from edgs.init.triangulation import (
-    in_front, project, refine_multiview, reprojection_error, triangulate_pair, triangulate_views,
+    epipolar_distance, fundamental_matrix, in_front, project, refine_multiview, reprojection_error, triangulate_pair,
+    triangulate_views,
 )
 from edgs.scene.cameras import Camera
 from edgs.scene.scene import Scene
@@ -52,6 +56,19 @@ class ReferencePoints:
     scales: np.ndarray          # (M,) isotropic sigma, world units
     neighbour_used: np.ndarray  # (M, J) bool: neighbours whose match produced the point
     stats: dict = field(default_factory=dict)
+    holes: HoleCandidates | None = None  # unmatched samples waiting for `fill_holes`
+    covered: np.ndarray | None = None  # (H*W,) bool pixels that passed with some neighbour (kept for the preview)
+
+    def append(self, pixels, points, colors, scales) -> None:
+        """Add DC-only points (no neighbour observation) for flat reference pixels."""
+        sh = np.zeros((len(points), 16, 3), np.float32)
+        sh[:, 0] = rgb_to_sh0(colors)
+        self.points = np.concatenate([self.points, points])
+        self.pixels = np.concatenate([self.pixels, pixels])
+        self.colors = np.concatenate([self.colors, colors.astype(np.float32)])
+        self.sh = np.concatenate([self.sh, sh])
+        self.scales = np.concatenate([self.scales, scales.astype(np.float32)])
+        self.neighbour_used = np.concatenate([self.neighbour_used, np.zeros((len(points), self.neighbour_used.shape[1]), bool)])
 
     def keep(self, mask: np.ndarray) -> None:
         """Drop the points where mask (M,) is False."""
@@ -76,23 +93,6 @@ def outside_masks(scene: Scene, points: np.ndarray) -> np.ndarray:
     return out
 
 
-def sample_image(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Bilinear colours (N, 3) of image (H, W, 3) at continuous pixel coordinates uv (N, 2),
-    pixel centre convention (index (x, y) at (x + 0.5, y + 0.5)); edge pixels replicated."""
-    uv = np.asarray(uv, np.float32)
-    map_x = (uv[:, 0] - 0.5).reshape(-1, 1)
-    map_y = (uv[:, 1] - 0.5).reshape(-1, 1)
-    out = cv2.remap(np.ascontiguousarray(image, np.float32), map_x, map_y, cv2.INTER_LINEAR,
-                    borderMode=cv2.BORDER_REPLICATE)
-    return out.reshape(-1, 3)
-
-
-def pixel_centres(camera: Camera) -> np.ndarray:
-    """(H*W, 2) continuous coordinates of all pixel centres, row-major."""
-    gx, gy = np.meshgrid(np.arange(camera.width) + 0.5, np.arange(camera.height) + 0.5)
-    return np.stack([gx.ravel(), gy.ravel()], axis=1)
-
-
 def triangulate_reference(ref_cam: Camera, nb_cams: list[Camera], matches: list, min_confidence: float = 0.0) -> dict:
     """Pairwise DLT of the reference pixels with each neighbour.
 
@@ -100,27 +100,43 @@ def triangulate_reference(ref_cam: Camera, nb_cams: list[Camera], matches: list,
     pass the confidence test; they get NaN points and infinite errors).
     Returns arrays over (J, H*W): points (J, K, 3), error (max of both views, px),
     usable (finite, in front of both cameras, match inside the neighbour), confidence,
-    and uv_nb (J, K, 2) matched coordinates.
+    epipolar (distance of the match from the reference pixel's epipolar line in the
+    neighbour, px; inf where not triangulated) and uv_nb (J, K, 2) matched coordinates.
     """
     uv_ref = pixel_centres(ref_cam)
     k = len(uv_ref)
-    pts, err, usable, conf, uv_nb = [], [], [], [], []
+    pts, err, usable, conf, uv_nb, epi = [], [], [], [], [], []
     for cam, (warp, confidence) in zip(nb_cams, matches):
         uv_j = warp.reshape(-1, 2).astype(np.float64)
         c = confidence.reshape(-1)
         todo = np.flatnonzero(c > min_confidence)
         X = np.full((k, 3), np.nan)
         e = np.full(k, np.inf)
+        d = np.full(k, np.inf)
         if len(todo):
+            d[todo] = np.nan_to_num(epipolar_distance(fundamental_matrix(ref_cam, cam), uv_ref[todo], uv_j[todo]),
+                                    nan=np.inf)
             Xt = triangulate_pair(ref_cam.projection, ref_cam.K, cam.projection, cam.K, uv_ref[todo], uv_j[todo])
             # reprojection_error is inf behind a camera (and NaN for NaN points): finite = usable
             e[todo] = np.maximum(reprojection_error(ref_cam.projection, Xt, uv_ref[todo]),
                                  reprojection_error(cam.projection, Xt, uv_j[todo]))
             X[todo] = Xt
         ok = np.isfinite(e) & (c > 0)
-        pts.append(X), err.append(e), usable.append(ok), conf.append(c), uv_nb.append(uv_j)
+        pts.append(X), err.append(e), usable.append(ok), conf.append(c), uv_nb.append(uv_j), epi.append(d)
     return {"uv_ref": uv_ref, "points": np.stack(pts), "error": np.stack(err), "usable": np.stack(usable),
-            "confidence": np.stack(conf), "uv_nb": np.stack(uv_nb)}
+            "confidence": np.stack(conf), "uv_nb": np.stack(uv_nb), "epipolar": np.stack(epi)}
+
+
+def match_stats(passes: np.ndarray, epipolar: np.ndarray, foreground: np.ndarray | None) -> dict:
+    """Coverage (share of the reference's (foreground) pixels that pass with some
+    neighbour) and the median / 90th percentile epipolar distance (px) of the accepted
+    matches, pooled over neighbours."""
+    covered = passes.any(axis=0)
+    pixels = covered.size if foreground is None else int(foreground.sum())
+    accepted = epipolar[passes]
+    quantiles = np.percentile(accepted, [50, 90]) if accepted.size else [float("nan")] * 2
+    return {"coverage": float(covered.sum() / max(pixels, 1)), "epipolar_median_px": float(quantiles[0]),
+            "epipolar_p90_px": float(quantiles[1])}
 
 
 def refine_sampled(ref_cam, nb_cams, uv_ref, uv_nb, passes, points, tau_proj_px, check_errors=True):
@@ -204,42 +220,11 @@ def best_points(tri: dict, passes: np.ndarray, pix: np.ndarray) -> tuple[np.ndar
     return tri["points"][best, pix], used
 
 
-def hole_samples(ref_cam: Camera, tri: dict, passes: np.ndarray, foreground: np.ndarray | None, n_matched: int,
-                 config: InitConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Samples for the reference's unmatched (foreground) pixels, see InitConfig.fill_holes.
-
-    Returns flat pixel indices (F,), world points (F, 3) on the pixel's ray at the camera
-    depth of the nearest matched pixel or the 90th percentile of the matched depths,
-    whichever is farther, and sigmas (F,) in world units.
-    """
-    from scipy import ndimage
-
-    h, w = ref_cam.height, ref_cam.width
-    covered = passes.any(axis=0)
-    holes = ~covered if foreground is None else ~covered & foreground
-    n_covered, n_holes = int(covered.sum()), int(holes.sum())
-    count = int(round(config.fill_holes * n_matched * n_holes / max(n_covered, 1)))
-    if n_covered == 0 or count == 0:
-        return np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0)
-    pix = sample_pixels(holes.astype(np.float64), count, rng)
-    cov = np.flatnonzero(covered)
-    depth = np.zeros(h * w)
-    depth[cov] = project(ref_cam.projection, best_points(tri, passes, cov)[0])[1]
-    _, (iy, ix) = ndimage.distance_transform_edt(~covered.reshape(h, w), return_indices=True)
-    # unmatched regions are mostly textureless background (sky, walls, backdrops): keep them
-    # at least as far as most matched surface, so that they cannot occlude it in other views
-    z = np.maximum(depth[(iy * w + ix).reshape(-1)[pix]], np.percentile(depth[cov], 90))
-    uv = tri["uv_ref"][pix]
-    rays = np.stack([(uv[:, 0] - ref_cam.cx) / ref_cam.fx, (uv[:, 1] - ref_cam.cy) / ref_cam.fy, np.ones(len(pix))], 1)
-    c2w = ref_cam.camera_to_world
-    points = (rays * z[:, None]) @ c2w[:3, :3].T + c2w[:3, 3]
-    sigmas = config.scale_k * z / (0.5 * (ref_cam.fx + ref_cam.fy)) / np.sqrt(config.fill_holes)
-    return pix, points, sigmas
-
-
 def process_reference(scene: Scene, ref: int, neighbours: list[int], matches: list, config: InitConfig,
-                      rng: np.random.Generator, timer: StageTimer) -> ReferencePoints:
-    """Triangulate, filter, sample and colour the points of one reference view."""
+                      rng: np.random.Generator, timer: StageTimer, background=None) -> ReferencePoints:
+    """Triangulate, filter, sample and colour the points of one reference view (and draw
+    its hole-filling candidates when config.fill_holes; unmatched pixels within
+    fill_colour_tolerance of `background` (3,) need no Gaussian and get none)."""
     ref_cam = scene.cameras[ref]
     nb_cams = [scene.cameras[j] for j in neighbours]
     tau_proj = config.reprojection_threshold_px(ref_cam.width, ref_cam.height)
@@ -249,6 +234,8 @@ def process_reference(scene: Scene, ref: int, neighbours: list[int], matches: li
     with timer.stage("sampling"):
         passes = pass_mask(tri["confidence"], tri["error"], tri["usable"], config.tau_corr, tau_proj,
                            config.use_confidence_filter, config.use_reprojection_filter)
+        if config.tau_epipolar_px is not None:
+            passes &= tri["epipolar"] < config.tau_epipolar_px
         foreground = foreground_mask(scene, ref, config)
         if foreground is not None:
             passes &= foreground[None]
@@ -272,20 +259,23 @@ def process_reference(scene: Scene, ref: int, neighbours: list[int], matches: li
         _, depth = project(ref_cam.projection, points)
         scales = config.scale_k * depth / (0.5 * (ref_cam.fx + ref_cam.fy))
     stats = {"pixels": int(weights.size), "passing": int((weights > 0).sum()), "sampled": int(len(pix)),
-             "multiview_refined": int(refined.sum()), "filled": 0}
+             "multiview_refined": int(refined.sum()), "filled": 0,
+             **match_stats(passes, tri["epipolar"], foreground)}
+    holes = None
     if config.fill_holes > 0:
         with timer.stage("sampling"):
-            fill_pix, fill_points, fill_scales = hole_samples(ref_cam, tri, passes, foreground, len(pix), config, rng)
-            fill_color = sample_image(image, tri["uv_ref"][fill_pix]).astype(np.float64)
-            fill_sh = np.zeros((len(fill_pix), 16, 3))
-            fill_sh[:, 0] = (fill_color - 0.5) / SH_C0
-        pix, points = np.concatenate([pix, fill_pix]), np.concatenate([points, fill_points])
-        ref_color, sh = np.concatenate([ref_color, fill_color]), np.concatenate([sh, fill_sh])
-        scales = np.concatenate([scales, fill_scales])
-        used = np.concatenate([used, np.zeros((len(nb_cams), len(fill_pix)), bool)], axis=1)
-        stats["filled"] = int(len(fill_pix))
+            covered = passes.any(axis=0)
+            cov = np.flatnonzero(covered)
+            depth = np.zeros(covered.size)
+            depth[cov] = project(ref_cam.projection, best_points(tri, passes, cov)[0])[1]
+            wanted = np.ones(covered.size, bool) if foreground is None else foreground.copy()
+            if background is not None:
+                distance = np.abs(image.reshape(-1, 3) - np.asarray(background, np.float32)).mean(1)
+                wanted &= distance > config.fill_colour_tolerance
+            count = int(round(config.fill_holes * len(pix) * (wanted & ~covered).sum() / max(len(cov), 1)))
+            holes = hole_candidates(ref_cam, image, covered, depth, wanted, count, rng)
     return ReferencePoints(ref, points, pix, ref_color.astype(np.float32), sh.astype(np.float32),
-                           scales.astype(np.float32), used.T, stats)
+                           scales.astype(np.float32), used.T, stats, holes, passes.any(axis=0))
 
 
 class _MatchCache:
@@ -306,7 +296,8 @@ class _MatchCache:
         return ab
 
 
-def matched_gaussians(scene: Scene, config: InitConfig, progress: bool, timer: StageTimer) -> tuple[list, dict]:
+def matched_gaussians(scene: Scene, config: InitConfig, progress: bool, timer: StageTimer,
+                      background=None) -> tuple[list, dict]:
     """All ReferencePoints of the matching pipeline and an info dict."""
     from tqdm.auto import tqdm
 
@@ -328,16 +319,43 @@ def matched_gaussians(scene: Scene, config: InitConfig, progress: bool, timer: S
     for r in tqdm(refs, desc="edgs init: match+triangulate per reference", disable=not progress, unit="ref"):
         with timer.stage("matching"):
             matches = [cache.get(r, j) for j in nbs[r]]
-        parts.append(process_reference(scene, r, nbs[r], matches, config, rng, timer))
+        parts.append(process_reference(scene, r, nbs[r], matches, config, rng, timer, background))
+        covered, parts[-1].covered = parts[-1].covered, None
         if preview is None:
             preview = {"reference": r, "neighbours": nbs[r], "warps": [m[0] for m in matches],
-                       "confidences": [m[1] for m in matches], "sampled_pixels": parts[-1].pixels}
+                       "confidences": [m[1] for m in matches], "sampled_pixels": parts[-1].pixels,
+                       "covered": covered, "stats": parts[-1].stats}
+    if config.fill_holes > 0:
+        with timer.stage("sampling"):
+            gate = nearest_neighbours(cams, refs_local, min(config.fill_gate_views, len(cams) - 1), config.neighbour_distance)
+            fill_holes(scene, parts, {train[r]: [train[j] for j in gate[r]] for r in refs_local}, config)
     info = {"references": refs, "neighbours": {str(k): v for k, v in nbs.items()}, "pairs_matched": cache.pairs_run}
     return parts, info, preview
 
 
-def initialize(scene: Scene, config: InitConfig | None = None, progress: bool = True) -> InitResult:
+def fill_holes(scene: Scene, parts: list[ReferencePoints], gate_views: dict[int, list[int]], config: InitConfig) -> None:
+    """Gate each reference's unmatched samples (holes.gate_holes) against its `gate_views`
+    and append the kept ones: DC colour, sigma = scale_k * depth / focal / sqrt(fill_holes)."""
+    matched = np.concatenate([p.points for p in parts])
+    depth = MatchedDepth(scene.cameras, matched)
+    for part in parts:
+        holes, part.holes = part.holes, None
+        if holes is None or len(holes.pixels) == 0:
+            continue
+        kept, points = gate_holes(holes, gate_views[part.reference], scene.cameras, scene.image, depth,
+                                  config.fill_colour_tolerance)
+        z = project(scene.cameras[part.reference].projection, points)[1]
+        part.append(holes.pixels[kept], points, holes.colours[kept],
+                    config.scale_k * z / holes.focal / np.sqrt(config.fill_holes))
+        part.stats.update({"filled": int(kept.sum()), "fill_rejected": int((~kept).sum())})
+
+
+def initialize(scene: Scene, config: InitConfig | None = None, progress: bool = True,
+               background=None) -> InitResult:
     """EDGS initialisation of `scene` (in whatever frame it is given, e.g. scene.normalized()).
+
+    background: (3,) RGB in [0, 1] that renders are composited onto (the trainer's), or None;
+    used only by hole filling.
 
     Returns Gaussians with SH degree 3, isotropic scale k * depth / focal, identity
     rotation, the configured opacity, plus per-stage seconds and counts.
@@ -354,7 +372,7 @@ def initialize(scene: Scene, config: InitConfig | None = None, progress: bool = 
         parts, info = pointcloud_gaussians(scene, points, colors, config, timer, progress=progress)
         preview = None
     else:
-        parts, info, preview = matched_gaussians(scene, config, progress, timer)
+        parts, info, preview = matched_gaussians(scene, config, progress, timer, background)
     with timer.stage("assemble"):
         carved = 0
         if config.use_alpha_mask and config.matcher != "pointcloud":
@@ -369,6 +387,7 @@ def initialize(scene: Scene, config: InitConfig | None = None, progress: bool = 
             "per_reference": {str(p.reference): p.stats for p in parts},
             "multiview_refined": int(sum(p.stats.get("multiview_refined", 0) for p in parts)),
         })
+        info["matching"] = matching_summary(info["per_reference"])
     seconds = dict(timer.seconds)
     seconds["total"] = time.perf_counter() - t0
     return InitResult(gaussians=gaussians, seconds=seconds, info=info, config=config, preview=preview)

@@ -178,3 +178,24 @@ def refine_multiview(
         x[better] = candidate[better]
         current = np.where(better, new, current)
     return x
+
+
+def fundamental_matrix(camera_a, camera_b) -> np.ndarray:
+    """(3, 3) F with x_b^T F x_a = 0 for matching pixels (homogeneous, pixel-centre +0.5
+    coordinates of edgs cameras): F = K_b^-T [t]_x R K_a^-1 for the relative pose
+    (R, t) taking camera a's coordinates to camera b's."""
+    rel = camera_b.world_to_camera @ np.linalg.inv(camera_a.world_to_camera)
+    R, t = rel[:3, :3], rel[:3, 3]
+    t_cross = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
+    return np.linalg.inv(camera_b.K).T @ t_cross @ R @ np.linalg.inv(camera_a.K)
+
+
+def epipolar_distance(F: np.ndarray, uv_a: np.ndarray, uv_b: np.ndarray) -> np.ndarray:
+    """(N,) distance in pixels of uv_b (N, 2) from the epipolar line F [uv_a, 1] in image b
+    (NaN where the line is degenerate or a coordinate is not finite)."""
+    xa = np.concatenate([uv_a, np.ones((len(uv_a), 1))], axis=1)
+    lines = xa @ F.T  # (N, 3): a u + b v + c = 0 in image b
+    norm = np.hypot(lines[:, 0], lines[:, 1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d = np.abs(lines[:, 0] * uv_b[:, 0] + lines[:, 1] * uv_b[:, 1] + lines[:, 2]) / norm
+    return np.where(norm > 0, d, np.nan)

@@ -31,8 +31,11 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--eval-every", type=int, default=None, help="also evaluate every N steps")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--device", default=None, help="auto | cpu | cuda[:i]")
-    p.add_argument("--scale-schedule", action="store_true", default=None,
-                   help="scale the authors' 30k-step thresholds (8k cap, 15k prune/decay, LR decay, SH every 1k) to --steps")
+    p.add_argument("--scale-schedule", action=argparse.BooleanOptionalAction, default=None,
+                   help="scale every step threshold of the authors' 30k-step schedule (position-LR decay and 8k cap, "
+                        "15k prune/opacity decay, ADC/MCMC refine windows and opacity reset, SH degree every 1k) "
+                        "by --steps/30000 (default: on, for EDGS, 3DGS and MCMC alike); --no-scale-schedule keeps "
+                        "the authors' exact 30k thresholds")
     p.add_argument("--background", default=None,
                    help="auto (scene's for blender data, else black) | scene | black | white | r,g,b")
     p.add_argument("--random-background", action="store_true", default=None)

@@ -166,7 +166,9 @@ class TrainConfig:
     sh_degree_interval: int = 1_000
     background: str = "auto"  # auto | scene | black | white | "r,g,b"; auto: scene's for blender, else black
     random_background: bool = False
-    scale_schedule: bool = False  # scale every step threshold (SH interval included) by steps / 30000
+    # scale every step threshold of the authors' 30k schedule (SH interval included) by steps / 30000;
+    # False = the authors' exact thresholds whatever `steps` is
+    scale_schedule: bool = True
     checkpoint_every: int = 1_000
     keep_checkpoints: int = 1
     log_every: int = 10

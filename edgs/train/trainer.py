@@ -130,7 +130,8 @@ def initial_gaussians(config: TrainConfig, scene, world_scene, progress: bool = 
         from edgs.init.config import InitConfig
         from edgs.init.pipeline import initialize
 
-        result = initialize(scene, InitConfig(**spec.edgs) if spec.edgs else None, progress=progress)
+        result = initialize(scene, InitConfig(**spec.edgs) if spec.edgs else None, progress=progress,
+                            background=resolve_background(config.background, scene))
         return result.gaussians, {**result.info, "stage_seconds": dict(result.seconds)}
     raise EdgsError(f"unknown init '{method}' (choose edgs, sfm, random or ply:PATH)")
 
@@ -233,8 +234,19 @@ class Trainer:
             self.epoch_order: list[int] = []
             self.initial_count = len(gaussians)
             self.log(f"init '{cfg.init.method}': {len(gaussians)} Gaussians in {self.init_seconds:.1f} s")
+            self.init_info["step0_train"] = self._init_quality()
         self.strategy.check_sanity(self.params, self.optimizers)
         save_config(cfg, self.out / "config.yaml")
+
+    def _init_quality(self) -> dict:
+        """Step-0 PSNR and mean alpha of the initial Gaussians on up to 8 training views
+        (SH degree 0, as step 0 renders; evaluation time, not counted in the wall time)."""
+        from edgs.init.report import evenly_spaced, render_quality
+
+        quality = render_quality(self.params, self.scene, evenly_spaced(self.scene.train_ids, 8), self.background_rgb)
+        self.log(f"init on {len(quality['views'])} training views: PSNR {quality['psnr']:.2f} dB, "
+                 f"mean alpha {quality['mean_alpha']:.3f}")
+        return quality
 
     def _strategy_init_kwargs(self) -> dict:
         return {"scene_scale": self.extent} if self.config.strategy.name in ("3dgs", "none") else {}
@@ -563,6 +575,8 @@ class Trainer:
                                 "checkpoint writes excluded); loss = mean training loss since the previous row; "
                                 f"psnr/ssim on {len(self.convergence_views())} test view(s) quantised to 8 bit",
             "per_view": result["per_view"],
+            "init_quality": {"matching": self.init_info.get("matching", {}),
+                             "step0_train": self.init_info.get("step0_train", {})},
         }
         if "lpips_reason" in result:
             metrics["lpips_reason"] = result["lpips_reason"]

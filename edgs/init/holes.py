@@ -1,0 +1,163 @@
+"""Gaussians for the pixels no neighbour matched (weak texture: white walls, backdrops, sky).
+
+Per reference (`hole_candidates`): draw samples among its unmatched pixels and give each
+candidate depths: the depth of the nearest matched pixel (propagated from the confident
+surroundings) and a sweep of `SWEEP` depths uniform in inverse depth over the range of the
+reference's matched depths (widened by `SWEEP_MARGIN` on both sides).
+After all references are matched (`gate_holes`), each candidate point is checked in the
+reference's nearest training views against what those views show:
+
+* a view where the point lands in front of the matched surface (the z-buffer of all matched
+  points, `MatchedDepth`) would have real geometry hidden by it: that view votes 1 (worst);
+* a view where it lands behind the matched surface is occluded there and does not vote;
+* any other view votes the colour difference (mean |RGB|) between its pixel and the
+  reference colour.
+
+Candidates that at least `min_votes` views voted on with a mean below the colour tolerance
+are consistent; of those, the one with the lowest mean vote plus a small penalty on its
+distance (in log depth) from the propagated depth wins: on texture the colours decide, on a
+textureless region (consistent at many depths) the surroundings do. A sample with no
+consistent candidate is dropped (no depth explains what the other views see). On a black-background scene, unmatched dark pixels are
+dropped the same way as soon as another view shows something bright there.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from edgs.init.pixels import sample_image
+from edgs.init.sampling import sample_pixels
+from edgs.init.triangulation import project
+from edgs.scene.cameras import Camera
+
+SWEEP = 16
+SWEEP_MARGIN = 1.5
+PRIOR_WEIGHT = 0.1  # colour-tolerance units per unit of |log(depth / propagated depth)|
+
+
+@dataclass
+class HoleCandidates:
+    """Unmatched samples of one reference: pixels (F,) flat indices, rays (F, 3) world
+    directions with unit camera depth (point = centre + z * ray), depths (F, C) candidate
+    camera depths, colours (F, 3) reference colours, focal (px) of the reference."""
+
+    pixels: np.ndarray
+    rays: np.ndarray
+    depths: np.ndarray
+    colours: np.ndarray
+    centre: np.ndarray
+    focal: float
+
+    def points(self, depth: np.ndarray) -> np.ndarray:
+        """(F, 3) world points at camera depths depth (F,)."""
+        return self.centre + self.rays * depth[:, None]
+
+
+def pixel_rays(camera: Camera, pixels: np.ndarray) -> np.ndarray:
+    """(F, 3) world directions of flat pixel indices' centres, scaled to camera depth 1."""
+    u = pixels % camera.width + 0.5
+    v = pixels // camera.width + 0.5
+    rays = np.stack([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, np.ones(len(pixels))], 1)
+    return rays @ camera.camera_to_world[:3, :3].T
+
+
+def hole_candidates(camera: Camera, image: np.ndarray, covered: np.ndarray, depth: np.ndarray,
+                    foreground: np.ndarray | None, count: int, rng: np.random.Generator) -> HoleCandidates:
+    """Samples among the reference's unmatched pixels with their candidate depths.
+
+    covered (H*W,) bool matched pixels; depth (H*W,) their camera depth (ignored elsewhere);
+    foreground (H*W,) bool or None; count: samples to draw.
+    """
+    from scipy import ndimage
+
+    h, w = camera.height, camera.width
+    holes = ~covered if foreground is None else ~covered & foreground
+    if not covered.any() or not holes.any() or count <= 0:
+        empty = np.zeros((0, 3))
+        return HoleCandidates(np.zeros(0, np.int64), empty, np.zeros((0, 1)), empty, camera.center, camera.fx)
+    pix = sample_pixels(holes.astype(np.float64), count, rng)
+    _, (iy, ix) = ndimage.distance_transform_edt(~covered.reshape(h, w), return_indices=True)
+    near = depth[(iy * w + ix).reshape(-1)[pix]]
+    lo, hi = np.quantile(depth[covered], [0.01, 0.99])
+    sweep = 1.0 / np.linspace(SWEEP_MARGIN / lo, 1.0 / (SWEEP_MARGIN * hi), SWEEP)
+    depths = np.concatenate([near[:, None], np.broadcast_to(sweep, (len(pix), SWEEP))], 1)
+    colours = image.reshape(-1, image.shape[-1])[pix, :3].astype(np.float64)
+    return HoleCandidates(pix, pixel_rays(camera, pix), depths, colours, camera.center, 0.5 * (camera.fx + camera.fy))
+
+
+class MatchedDepth:
+    """Per training view, the z-buffer (H, W) of the matched points (inf where none),
+    eroded by `radius` px so that sparse samples close into a surface. Built on demand."""
+
+    def __init__(self, cameras: dict[int, Camera], points: np.ndarray, radius: int = 2) -> None:
+        self.cameras, self.points, self.radius = cameras, points, radius
+        self.maps: dict[int, np.ndarray] = {}
+
+    def __call__(self, view: int) -> np.ndarray:
+        if view not in self.maps:
+            cam = self.cameras[view]
+            uv, z = project(cam.projection, self.points)
+            with np.errstate(invalid="ignore"):
+                x, y = np.floor(uv[:, 0]), np.floor(uv[:, 1])
+                ok = (z > 0) & (x >= 0) & (y >= 0) & (x < cam.width) & (y < cam.height)
+            zbuf = np.full(cam.height * cam.width, np.inf, np.float32)
+            np.minimum.at(zbuf, (y[ok] * cam.width + x[ok]).astype(np.int64), z[ok].astype(np.float32))
+            zbuf = zbuf.reshape(cam.height, cam.width)
+            if self.radius > 0:
+                kernel = np.ones((2 * self.radius + 1, 2 * self.radius + 1), np.uint8)
+                zbuf = cv2.erode(zbuf, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=np.inf)
+            self.maps[view] = zbuf
+        return self.maps[view]
+
+
+def view_votes(camera: Camera, image: np.ndarray, zbuf: np.ndarray, points: np.ndarray, colours: np.ndarray,
+               depth_margin: float) -> np.ndarray:
+    """(N,) vote of one view on points (N, 3) with reference colours (N, 3): NaN (no vote:
+    outside the image, behind the camera or occluded), 1.0 (in front of the matched
+    surface) or the mean |RGB| colour difference."""
+    uv, z = project(camera.projection, points)
+    votes = np.full(len(points), np.nan)
+    with np.errstate(invalid="ignore"):
+        x, y = np.floor(uv[:, 0]), np.floor(uv[:, 1])
+        inside = (z > 0) & (x >= 0) & (y >= 0) & (x < camera.width) & (y < camera.height)
+    idx = np.flatnonzero(inside)
+    if len(idx) == 0:
+        return votes
+    surface = zbuf[y[idx].astype(int), x[idx].astype(int)]
+    zi = z[idx]
+    occluded = zi > surface * (1 + depth_margin)
+    in_front = np.isfinite(surface) & (zi < surface * (1 - depth_margin))
+    seen = sample_image(image, uv[idx]).astype(np.float64)
+    diff = np.abs(seen - colours[idx]).mean(1)
+    votes[idx] = np.where(in_front, 1.0, np.where(occluded, np.nan, diff))
+    return votes
+
+
+def gate_holes(candidates: HoleCandidates, views: list[int], cameras: dict[int, Camera], images, depth: MatchedDepth,
+               colour_tolerance: float, min_votes: int = 2, depth_margin: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """Choose each sample's depth by the votes of `views` (see the module docstring).
+
+    images: callable view -> (H, W, 3) image. Returns (kept (F,) bool, points (F_kept, 3)).
+    """
+    f, c = candidates.depths.shape
+    if f == 0:
+        return np.zeros(0, bool), np.zeros((0, 3))
+    score = np.zeros((f, c))
+    count = np.zeros((f, c))
+    for view in views:
+        cam, image, zbuf = cameras[view], images(view), depth(view)
+        for k in range(c):
+            v = view_votes(cam, image, zbuf, candidates.points(candidates.depths[:, k]), candidates.colours, depth_margin)
+            voted = np.isfinite(v)
+            score[voted, k] += v[voted]
+            count[voted, k] += 1
+    mean = score / np.maximum(count, 1)
+    consistent = (count >= min_votes) & (mean < colour_tolerance)
+    prior = np.abs(np.log(candidates.depths / candidates.depths[:, :1]))
+    cost = mean + PRIOR_WEIGHT * colour_tolerance * prior
+    best = np.argmin(np.where(consistent, cost, np.inf), axis=1)
+    kept = consistent[np.arange(f), best]
+    z = candidates.depths[np.arange(f), best]
+    return kept, candidates.centre + candidates.rays[kept] * z[kept, None]
