@@ -36,7 +36,9 @@ def _diag(world):
 def test_points_lie_on_the_true_surface(generated, init_result):
     scene, world = generated
     g = init_result.gaussians
-    assert len(g) == 3 * 3000
+    stats = init_result.info["per_reference"].values()
+    assert sum(s["sampled"] for s in stats) == 3 * 3000  # matched samples, plus the hole fill (default on)
+    assert len(g) == 3 * 3000 + init_result.info["matching"]["filled"]
     X = g.means.double().numpy()
     d = np.abs(world.distance(X))
     assert (d < 0.005 * _diag(world)).mean() >= 0.90  # 0.5 % of the world's extent
@@ -170,10 +172,11 @@ def test_cli_writes_ply_json_and_png(generated_scene_dir, tmp_path):
                "--neighbours", "1", "--samples", "500", "--quiet"])
     assert rc == 0
     summary = json.loads((out / "init.json").read_text())
-    assert summary["num_gaussians"] == 500 and "matching" in summary["seconds"]
+    filled = summary["matching"]["filled"]
+    assert summary["num_gaussians"] == 500 + filled and "matching" in summary["seconds"]
     assert summary["config"]["samples_per_reference"] == 500
     g = read_ply(out / "init.ply")
-    assert len(g) == 500 and g.shN.shape[1] == 15
+    assert len(g) == 500 + filled and g.shN.shape[1] == 15
     d = np.abs(generated_scene_dir.world.distance(g.means.double().numpy()))
     lo, hi = generated_scene_dir.world.bounds
     assert np.median(d) < 0.005 * np.linalg.norm(np.asarray(hi) - np.asarray(lo))  # world frame
@@ -182,7 +185,7 @@ def test_cli_writes_ply_json_and_png(generated_scene_dir, tmp_path):
     # matching report: coverage and epipolar error per reference and in total (exact poses: tiny error)
     (ref_stats,) = summary["info"]["per_reference"].values()
     assert summary["matching"]["coverage"] == pytest.approx(ref_stats["coverage"])
-    assert 0.3 < ref_stats["coverage"] <= 1.0 and ref_stats["passing"] / ref_stats["pixels"] == pytest.approx(
+    assert 0.2 < ref_stats["coverage"] <= 1.0 and ref_stats["passing"] / ref_stats["pixels"] == pytest.approx(
         ref_stats["coverage"])
     assert summary["matching"]["epipolar_median_px"] < 0.3 and summary["matching"]["epipolar_p90_px"] < 2.0
     # step-0 quality on training views: the PSNR of the init.ply rendered independently here

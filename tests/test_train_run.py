@@ -122,7 +122,7 @@ def test_strategy_none_only_shrinks(tiny_scene, tmp_path):
 
 def test_strategy_3dgs_grows_then_prunes(tiny_scene, tmp_path):
     counts, events = [], []
-    cfg = _config(tmp_path, steps=125, strategy={"name": "3dgs", "default": {
+    cfg = _config(tmp_path, steps=125, scale_schedule=False, strategy={"name": "3dgs", "default": {
         "refine_start_iter": 30, "refine_every": 30, "refine_stop_iter": 122, "reset_every": 60,
         "prune_opa": 0.05}})
     trainer = Trainer(cfg, scene=tiny_scene, progress=False, log=lambda *a: None,

@@ -52,8 +52,8 @@ def add_parser(subparsers) -> None:
                         "nearest views (0 = the paper: none)")
     p.add_argument("--fill-colour-tolerance", type=float, default=d.fill_colour_tolerance,
                    help="mean |RGB| difference under which a view agrees with a hole sample")
-    p.add_argument("--tau-epipolar-px", type=float, default=None,
-                   help="also reject matches farther than this from their epipolar line (px); default off")
+    p.add_argument("--tau-epipolar-px", type=float, default=d.tau_epipolar_px,
+                   help="also reject matches farther than this from their epipolar line (px); 0 = off (the paper)")
     p.add_argument("--quality-views", type=int, default=8,
                    help="training views rendered from the init for its step-0 PSNR and mean alpha in init.json")
     p.add_argument("--roma-weights", default=None, help="roma_outdoor.pth (or EDGS_ROMA_WEIGHTS)")
@@ -79,7 +79,7 @@ def config_from_args(args: argparse.Namespace):
         fit_sh=not args.no_sh, sh_rest_mode=args.sh_rest_mode, scale_k=args.scale_k,
         scale_knn=args.scale_knn if args.scale_knn else None, use_alpha_mask=not args.no_alpha_mask,
         fill_holes=args.fill_holes, fill_colour_tolerance=args.fill_colour_tolerance,
-        tau_epipolar_px=args.tau_epipolar_px, device=args.device, seed=args.seed,
+        tau_epipolar_px=args.tau_epipolar_px or None, device=args.device, seed=args.seed,
     )
 
 

@@ -44,10 +44,12 @@ class InitConfig:
     Sampling (paper Sec. 3.4):
         tau_corr: confidence threshold (paper 0.05).
         tau_proj_ndc / tau_proj_px: reprojection threshold, see the module docstring.
-        tau_epipolar_px: when set, a match must also lie within this distance (px) of
-            its epipolar line in the neighbour (the known poses). None = off (the
-            reprojection test already bounds it: the two-view DLT error is about half the
-            epipolar distance).
+        tau_epipolar_px: a match must also lie within this distance (px) of its
+            epipolar line in the neighbour (the known poses). Default 0.5: on fern and
+            dtu_scan24 the accepted matches had a median of 0.13-0.46 px but a 90th
+            percentile of 0.7-2.3 px under the reprojection test alone (the two-view DLT
+            error is about half the epipolar distance, so tau_proj admits ~4-5 px); the
+            tail is what blurred the init. None = off (the paper).
         use_confidence_filter, use_reprojection_filter, sampling: ablation switches
             ("uniform" = the paper, "confidence" = proportional to confidence).
         samples_per_reference: M (paper 20k).
@@ -64,8 +66,10 @@ class InitConfig:
             similar colour (mean |RGB| difference below `fill_colour_tolerance`), without
             hiding matched surface in any of them, wins; samples that no candidate
             explains are dropped (edgs/init/holes.py). Kept samples get the reference
-            colour (DC only) and a sigma 1/sqrt(fill_holes) times larger. 0 = the paper
-            (unmatched pixels get nothing).
+            colour (DC only) and a sigma 1/sqrt(fill_holes) times larger. Default 0.25
+            (with tau_epipolar_px 0.5: dtu_scan24 25.44 -> 25.78 dB, fern 25.49 -> 25.71 dB
+            at the bench budget, docs/results.md). 0 = the paper (unmatched pixels get
+            nothing).
         multiview_refine: re-solve points that pass in several neighbours over all their
             views (DLT + Gauss-Newton on the pixel error). Off by default: on generated
             scenes it did not improve accuracy (94.5 % vs 94.7 % of points within 0.5 %
@@ -106,13 +110,13 @@ class InitConfig:
     tau_corr: float = 0.05
     tau_proj_ndc: float = 0.01
     tau_proj_px: float | None = None
-    tau_epipolar_px: float | None = None
+    tau_epipolar_px: float | None = 0.5
     use_confidence_filter: bool = True
     use_reprojection_filter: bool = True
     sampling: str = "uniform"
     samples_per_reference: int = 20_000
     use_alpha_mask: bool = True
-    fill_holes: float = 0.0
+    fill_holes: float = 0.25
     fill_colour_tolerance: float = 0.1
     fill_gate_views: int = 48
     multiview_refine: bool = False

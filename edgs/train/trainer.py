@@ -342,7 +342,7 @@ class Trainer:
     # -- evaluation during training ------------------------------------------------------
     def eval_steps(self) -> set[int]:
         cfg = self.config
-        steps = {cfg.scaled_step(s) for s in cfg.eval.steps if 0 < cfg.scaled_step(s) <= cfg.steps}
+        steps = {int(s) for s in cfg.eval.steps if 0 < s <= cfg.steps}  # exact step numbers, never scaled
         every = cfg.eval.every if cfg.eval.every >= 0 else max(1, cfg.steps // 20)
         if every > 0:
             steps |= set(range(every, cfg.steps + 1, every))
