@@ -3,8 +3,8 @@
     OMP_WAIT_POLICY=PASSIVE .venv/bin/python bench/bench_init_render.py ../shared/scenes/lego \
         --data-factor 4 --refs 40 --samples 2500 --set scale_knn=None --set scale_k=1.0
 
-Prints the init's per-stage seconds, the Gaussian count and the PSNR of the first `--views`
-test views rendered from the init (background: the scene's for RGBA data, else black, as
+Prints the init's per-stage seconds, the Gaussian count, the matching report and the PSNR and
+mean alpha of the first `--views` test views rendered from the init (background: the scene's for RGBA data, else black, as
 `edgs train --background auto`).
 """
 from __future__ import annotations
@@ -34,16 +34,16 @@ def main() -> None:
     args = p.parse_args()
     extra = {k: ast.literal_eval(v) for k, v in (s.split("=", 1) for s in args.set)}
     scene = load_scene(args.scene, data_factor=args.data_factor).normalized()
-    result = initialize(scene, InitConfig(num_references=args.refs, samples_per_reference=args.samples, **extra),
-                        progress=False)
-    print("init seconds", {k: round(v, 1) for k, v in result.seconds.items()}, "gaussians", len(result.gaussians))
-    params = gaussians_to_params(result.gaussians, "cpu")
     background = scene.background if scene.format == "blender" else np.zeros(3)
-    psnrs = []
-    for i in list(scene.test_ids)[: args.views]:
-        image = render_image(params, scene.cameras[i], 0, background).numpy()
-        psnrs.append(-10 * np.log10(np.mean((image - scene.image(i)) ** 2)))
-    print("test PSNR per view", [round(float(v), 2) for v in psnrs], "mean", round(float(np.mean(psnrs)), 2))
+    result = initialize(scene, InitConfig(num_references=args.refs, samples_per_reference=args.samples, **extra),
+                        progress=False, background=background)
+    print("init seconds", {k: round(v, 1) for k, v in result.seconds.items()}, "gaussians", len(result.gaussians))
+    from edgs.init.report import render_quality
+
+    params = gaussians_to_params(result.gaussians, "cpu")
+    q = render_quality(params, scene, list(scene.test_ids)[: args.views], background)
+    print("matching", result.info.get("matching"))
+    print("test PSNR per view", q["psnr_per_view"], "mean", round(q["psnr"], 2), "mean alpha", round(q["mean_alpha"], 3))
 
 
 if __name__ == "__main__":

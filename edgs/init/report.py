@@ -48,4 +48,4 @@ def render_quality(params, scene, views: list[int], background, sh_degree: int =
         psnrs.append(-10.0 * np.log10(max(mse, 1e-12)))
         alphas.append(float(alpha.mean()))
     return {"views": [int(v) for v in views], "psnr": float(np.mean(psnrs)), "mean_alpha": float(np.mean(alphas)),
-            "psnr_per_view": [round(p, 3) for p in psnrs], "alpha_per_view": [round(a, 4) for a in alphas]}
+            "psnr_per_view": [round(float(p), 3) for p in psnrs], "alpha_per_view": [round(float(a), 4) for a in alphas]}
