@@ -51,7 +51,9 @@ def add_parser(subparsers) -> None:
     sfm.add_argument("--known-poses", action="store_true",
                      help="INPUT already has poses: only triangulate sparse points with the poses fixed")
     sfm.add_argument("--format", default=None, help="--known-poses: scene format of INPUT (default: detect)")
-    sfm.add_argument("--data-factor", type=int, default=1, help="--known-poses: image downscale factor")
+    sfm.add_argument("--data-factor", type=int, default=None,
+                     help="--known-poses: image downscale factor (default: 1, or the largest images_N/ of a "
+                          "COLMAP / LLFF scene without images/)")
     sfm.add_argument("--json", action="store_true", help="print the report as JSON")
     _add_sfm_options(sfm)
     sfm.set_defaults(func=cmd_sfm)

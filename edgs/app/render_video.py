@@ -72,7 +72,7 @@ def load_run(path: str | Path, load_scene: bool = True) -> RunData:
             from edgs.app.run import load_scene_any
 
             scene = load_scene_any(scene_path, format=config.get("scene_format") or None,
-                                data_factor=int(config.get("data_factor") or 1))
+                                data_factor=config.get("data_factor"))
             cameras = scene.train_cameras or scene.cameras
             background = np.asarray(scene.background, dtype=np.float64)
     if not cameras:

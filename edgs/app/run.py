@@ -16,7 +16,7 @@ from pathlib import Path
 from edgs.errors import SceneError
 
 
-def load_scene_any(path: str | Path, format: str | None = None, data_factor: int = 1):
+def load_scene_any(path: str | Path, format: str | None = None, data_factor: int | None = None):
     """edgs.scene.load_scene (whichever module provides it)."""
     try:
         from edgs.scene.loaders import load_scene

@@ -25,7 +25,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("scene", help="scene folder (COLMAP, NeRF-synthetic, transforms.json, LLFF)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--format", default=None, help="force the scene format")
-    p.add_argument("--data-factor", type=int, default=1, help="image downscale factor")
+    p.add_argument("--data-factor", type=int, default=None,
+                   help="image downscale factor (1, or the largest images_N/ of a COLMAP / LLFF scene without images/)")
     p.add_argument("--test-every", type=int, default=8, help="hold out every N-th view (not used for init)")
     p.add_argument("--matcher", choices=MATCHERS, default=d.matcher)
     p.add_argument("--refs", type=int, default=d.num_references, help="reference-view budget")

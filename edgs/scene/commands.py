@@ -14,7 +14,9 @@ def add_parser(subparsers) -> None:
     info = sub.add_parser("info", help="summarise a scene folder (COLMAP, NeRF-synthetic, transforms.json, LLFF)")
     info.add_argument("path", help="scene folder")
     info.add_argument("--format", default=None, choices=["colmap", "blender", "transforms", "llff"], help="force a format")
-    info.add_argument("--data-factor", type=int, default=1, help="image downscale factor (uses images_N if present)")
+    info.add_argument("--data-factor", type=int, default=None,
+                      help="image downscale factor, using images_N/ when present (default: 1, or the largest "
+                           "images_N/ of a COLMAP / LLFF scene without images/)")
     info.add_argument("--test-every", type=int, default=8, help="hold out every N-th view when the dataset has no split")
     info.add_argument("--check", action="store_true", help="also decode every image (finds corrupt files)")
     info.add_argument("--json", action="store_true", help="print one JSON object")
@@ -51,7 +53,8 @@ def run_info(args: argparse.Namespace) -> int:
     print(f"scene      {summary['root']}")
     print(f"format     {summary['format']}")
     print(f"cameras    {summary['train'] + summary['test']} ({summary['train']} train, {summary['test']} test)")
-    print(f"image size {summary['width']}x{summary['height']} (first training view, data factor {args.data_factor})")
+    print(f"image size {summary['width']}x{summary['height']} (first training view, data factor {summary['data_factor']}, "
+          f"from {summary['image_folder'] or '-'}/)")
     print(f"focal      fx={summary['fx']:.3f} fy={summary['fy']:.3f}  principal point ({summary['cx']:.3f}, {summary['cy']:.3f})")
     print(f"points     {summary['points']}")
     print(f"extent     {summary['extent']:.4g} (1.1 x max train-camera distance from their mean)")

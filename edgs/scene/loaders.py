@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import logging
 import os
 import struct
 from dataclasses import dataclass
@@ -31,6 +32,7 @@ from edgs.scene.cameras import Camera, Normalization
 from edgs.scene.scene import Scene
 
 FORMATS = ("colmap", "blender", "transforms", "llff")
+logger = logging.getLogger("edgs.scene")
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".JPG", ".JPEG", ".PNG", ".bmp", ".tif", ".tiff", ".exr", ".webp")
 OPENGL_TO_OPENCV = np.diag([1.0, -1.0, -1.0, 1.0])  # flips camera y and z axes (its own inverse)
 
@@ -44,6 +46,10 @@ class SceneConfig:
         format: "colmap" | "blender" | "transforms" | "llff", or None to detect it.
         data_factor: integer downscale; uses an existing images_N folder, else resizes
             with area filtering (intrinsics scaled with the pixel-centre convention).
+            None (not given): 1, except for COLMAP and LLFF scenes that have no full-size
+            image folder but images_N/ folders: then the one with the largest images
+            (smallest N), with intrinsics scaled to its real image size (see
+            `resolve_data_factor`).
         test_every: hold out cameras 0, N, 2N... (name order) when the dataset has no
             split of its own; 0 puts every camera in train.
         use_dataset_split: use the dataset's own split where it has one.
@@ -58,7 +64,7 @@ class SceneConfig:
 
     path: Path | str
     format: str | None = None
-    data_factor: int = 1
+    data_factor: int | None = None
     test_every: int = 8
     use_dataset_split: bool = True
     background: Sequence[float] | None = (1.0, 1.0, 1.0)
@@ -88,7 +94,7 @@ class _View:
 def load_scene(
     path,
     format: str | None = None,
-    data_factor: int = 1,
+    data_factor: int | None = None,
     test_every: int = 8,
     background: Sequence[float] | None = (1.0, 1.0, 1.0),
     **kwargs,
@@ -105,15 +111,61 @@ def load_scene_config(config: SceneConfig) -> Scene:
         raise SceneError(f"{root}: scene folder not found")
     if not root.is_dir():
         raise SceneError(f"{root}: not a folder")
-    if int(config.data_factor) != config.data_factor or config.data_factor < 1:
-        raise SceneError(f"{root}: data factor must be a positive integer, got {config.data_factor}")
-    config = dataclasses.replace(config, data_factor=int(config.data_factor), test_every=int(config.test_every))
+    factor = config.data_factor
+    if factor is not None and (isinstance(factor, bool) or int(factor) != factor or factor < 1):
+        raise SceneError(f"{root}: data factor must be a positive integer, got {factor}")
     fmt = config.format or detect_format(root)
     if fmt not in FORMATS:
         raise SceneError(f"{root}: unknown scene format '{fmt}'; choose from {', '.join(FORMATS)}")
+    factor, note = resolve_data_factor(root, fmt, config.images_folder, None if factor is None else int(factor))
+    if note:
+        logger.warning(note)
+    config = dataclasses.replace(config, data_factor=factor, test_every=int(config.test_every))
     reader = {"colmap": _read_colmap, "blender": _read_blender, "transforms": _read_transforms, "llff": _read_llff}[fmt]
     views, points, colors = reader(root, config)
-    return _assemble(root, fmt, views, points, colors, config)
+    scene = _assemble(root, fmt, views, points, colors, config)
+    scene.data_factor, scene.image_note = factor, note
+    return scene
+
+
+def reduced_image_folders(root: Path, images_folder: str = "images") -> dict[int, Path]:
+    """{N: root/images_N} for every downscaled image folder (N >= 2) of a scene."""
+    found = {}
+    for path in Path(root).glob(f"{images_folder}_*"):
+        suffix = path.name[len(images_folder) + 1:]
+        if path.is_dir() and suffix.isdigit() and int(suffix) >= 2:
+            found[int(suffix)] = path
+    return dict(sorted(found.items()))
+
+
+def resolve_data_factor(root: Path, fmt: str, images_folder: str, data_factor: int | None) -> tuple[int, str]:
+    """The data factor to load a scene at, and a note for the user when it was chosen here.
+
+    COLMAP and LLFF scenes are often shared with only images_4/, images_8/ next to the
+    model. Without a requested factor (None) they load at 1 when `images_folder`/ exists,
+    else from the images_N/ with the smallest N (the largest images). A requested factor
+    must be loadable: 1 needs the full-size folder, N needs images_N/ or the full-size
+    folder to downscale. Other formats: None means 1. SceneError names what was found.
+    """
+    if fmt not in ("colmap", "llff"):
+        return (1 if data_factor is None else data_factor), ""
+    full = root / images_folder
+    reduced = reduced_image_folders(root, images_folder)
+    found = ", ".join(f"{p.name}/" for p in reduced.values())
+    if data_factor is None:
+        if full.is_dir() or not reduced:
+            return 1, ""  # a missing folder is reported by the reader, naming the image it needs
+        factor = min(reduced)
+        others = f"; also found {', '.join(p.name + '/' for n, p in reduced.items() if n != factor)}" if len(reduced) > 1 else ""
+        return factor, (f"{root}: no full-size {images_folder}/ folder, using {reduced[factor].name}/ (data factor "
+                        f"{factor}, the largest images{others}; --data-factor N picks another)")
+    if full.is_dir() or data_factor in reduced or not reduced:
+        return data_factor, ""
+    hint = f"found {found}: use a data factor of {min(reduced)}, or leave it out to use {reduced[min(reduced)].name}/"
+    if data_factor == 1:
+        raise SceneError(f"{full}: full-size image folder not found ({hint})")
+    raise SceneError(f"{root / f'{images_folder}_{data_factor}'}: image folder not found and no full-size "
+                     f"{images_folder}/ to downscale ({hint})")
 
 
 def detect_format(root) -> str:
@@ -147,9 +199,18 @@ def scene_summary(scene: Scene) -> dict:
         "fy": first.fy,
         "cx": first.cx,
         "cy": first.cy,
+        "data_factor": scene.data_factor,
+        "image_folder": _image_folder_name(first),
+        "image_note": scene.image_note,
         "points": 0 if scene.points is None else int(len(scene.points)),
         "extent": scene.extent if scene.train_ids else 0.0,
     }
+
+
+def _image_folder_name(camera: Camera) -> str:
+    """The name of the folder holding the camera's image file, or ""."""
+    path = getattr(camera, "image_path", None)
+    return Path(path).parent.name if path else ""
 
 
 # -- assembling -----------------------------------------------------------------------------

@@ -30,6 +30,9 @@ class Scene:
             camera's size; results are cached by the Scene.
         alpha_loader: callable(camera) -> float32 (H, W) opacity in [0, 1] of an RGBA
             source image (NeRF-synthetic), or None when the image has no alpha.
+        data_factor: the image downscale factor the scene was loaded at.
+        image_note: why the loader chose that factor itself ("" when it did not), e.g.
+            an LLFF scene with only images_4/ and images_8/.
     """
 
     cameras: list[Camera]
@@ -43,6 +46,8 @@ class Scene:
     normalization: Normalization = field(default_factory=Normalization)
     image_loader: Callable[[Camera], np.ndarray] | None = None
     alpha_loader: Callable[[Camera], np.ndarray | None] | None = None
+    data_factor: int = 1
+    image_note: str = ""
     _cache: dict = field(default_factory=dict, repr=False)
     _alpha_cache: dict = field(default_factory=dict, repr=False)
 

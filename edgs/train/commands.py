@@ -26,7 +26,7 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--strategy", default=None, choices=["none", "3dgs", "mcmc"],
                    help="density control: none (EDGS, default), 3dgs (gsplat DefaultStrategy), mcmc")
     p.add_argument("--steps", type=int, default=None, help="optimisation steps (default 30000)")
-    p.add_argument("--data-factor", type=int, default=None, help="image downscale factor (default 1)")
+    p.add_argument("--data-factor", type=int, default=None, help="image downscale factor (default: 1, or the largest images_N/ of a COLMAP / LLFF scene without images/)")
     p.add_argument("--eval-steps", type=_steps_list, default=None, help="steps to evaluate at, e.g. 1000,7000")
     p.add_argument("--eval-every", type=int, default=None, help="also evaluate every N steps")
     p.add_argument("--seed", type=int, default=None)

@@ -158,7 +158,7 @@ class TrainConfig:
     scene: str = ""
     out: str = ""
     scene_format: str = ""
-    data_factor: int = 1
+    data_factor: int | None = None  # None: 1, or the largest images_N/ when there is no images/ (scene loader)
     steps: int = REFERENCE_STEPS
     seed: int = 0
     device: str = "auto"
