@@ -46,3 +46,14 @@ def shared_scenes() -> Path:
     if not SHARED_SCENES.is_dir():
         pytest.skip("../shared/scenes not present")
     return SHARED_SCENES
+
+
+@pytest.fixture(scope="module")
+def chromium() -> str:
+    """The chromium executable; skips the test when there is none (.ci/run installs it with apt-get)."""
+    from _browser import find_chromium
+
+    path = find_chromium()
+    if path is None:
+        pytest.skip("chromium is not installed (apt-get install chromium; .ci/run does it where apt-get works)")
+    return path

@@ -6,108 +6,17 @@ update, green (and no red) after a live update, neither before any update.
 """
 from __future__ import annotations
 
-import base64
-import json
-import os
-import shutil
 import subprocess
 import sys
-import tempfile
 import time
 import urllib.request
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from _browser import Browser
 from edgs.gaussians import Gaussians
-
-CHROMIUM_NAMES = ("chromium", "chromium-browser")
-
-
-def _find_chromium() -> str | None:
-    for name in CHROMIUM_NAMES:
-        path = shutil.which(name)
-        if path:
-            return path
-    return None
-
-
-@pytest.fixture(scope="module")
-def chromium() -> str:
-    path = _find_chromium()
-    if path is None and shutil.which("apt-get") and os.geteuid() == 0:
-        try:
-            env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
-            subprocess.run(["apt-get", "update"], check=True, capture_output=True, timeout=300, env=env)
-            subprocess.run(["apt-get", "install", "-y", "chromium"], check=True, capture_output=True, timeout=600,
-                           env=env)
-        except (subprocess.SubprocessError, OSError) as exc:
-            pytest.skip(f"chromium is not installed and apt-get could not install it ({exc})")
-        path = _find_chromium()
-    if path is None:
-        pytest.skip("chromium is not installed (apt-get install chromium) and could not be installed")
-    return path
-
-
-class Browser:
-    """Headless Chromium with one page, driven over the DevTools protocol."""
-
-    def __init__(self, executable: str, url: str, width: int = 800, height: int = 600):
-        from websockets.sync.client import connect
-
-        self.profile = tempfile.mkdtemp(prefix="edgs_chromium_")
-        args = [executable, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                "--disable-component-update", "--disable-sync", "--no-first-run", f"--user-data-dir={self.profile}",
-                "--remote-debugging-port=0", f"--window-size={width},{height}", url]
-        self.process = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        try:
-            port = self._devtools_port()
-            pages = json.load(urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=10))
-            page = next(p for p in pages if p["type"] == "page")
-            self.socket = connect(page["webSocketDebuggerUrl"], max_size=None, open_timeout=10)
-        except BaseException:
-            self.close()
-            raise
-        self._id = 0
-
-    def _devtools_port(self, timeout: float = 30.0) -> int:
-        port_file = Path(self.profile) / "DevToolsActivePort"
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if port_file.is_file() and port_file.read_text().strip():
-                return int(port_file.read_text().split()[0])
-            if self.process.poll() is not None:
-                raise RuntimeError(f"chromium exited with code {self.process.returncode}")
-            time.sleep(0.1)
-        raise TimeoutError("chromium did not open its DevTools port")
-
-    def call(self, method: str, **params) -> dict:
-        self._id += 1
-        self.socket.send(json.dumps({"id": self._id, "method": method, "params": params}))
-        while True:
-            message = json.loads(self.socket.recv(timeout=30))
-            if message.get("id") == self._id:
-                if "error" in message:
-                    raise RuntimeError(f"{method}: {message['error']}")
-                return message["result"]
-
-    def screenshot(self) -> np.ndarray:
-        import imageio.v2 as imageio
-
-        data = base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])
-        return np.asarray(imageio.imread(data))[..., :3]
-
-    def close(self) -> None:
-        if getattr(self, "socket", None) is not None:
-            self.socket.close()
-        self.process.terminate()
-        try:
-            self.process.wait(10)
-        except subprocess.TimeoutExpired:
-            self.process.kill()
-        shutil.rmtree(self.profile, ignore_errors=True)
 
 
 def colour_fractions(image: np.ndarray) -> dict[str, float]:
@@ -195,14 +104,16 @@ def test_live_viewer_shows_and_updates_splats_in_chromium(chromium):
         viewer.close()
 
 
-def test_view_command_serves_a_ply_on_localhost(chromium, tmp_path):
+@pytest.mark.parametrize("render", ["splats", "server"])
+def test_view_command_serves_a_ply_on_localhost(chromium, tmp_path, render):
     from edgs.app.viewer import free_port
     from edgs.io.ply import write_ply
 
     write_ply(tmp_path / "run" / "point_cloud.ply", ball_of_splats([1.0, 0.0, 0.0]))
     port = free_port()
     process = subprocess.Popen(
-        [sys.executable, "-m", "edgs", "view", str(tmp_path / "run"), "--port", str(port), "--seconds", "120"],
+        [sys.executable, "-m", "edgs", "view", str(tmp_path / "run"), "--port", str(port), "--seconds", "120",
+         "--render", render],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
     browser = None
@@ -251,7 +162,8 @@ def test_live_viewer_draws_the_scene_cameras():
         viewer.close()
 
 
-def test_train_viewer_flag_updates_the_live_viewer(tmp_path, monkeypatch):
+@pytest.mark.parametrize("render", ["splats", "server"])
+def test_train_viewer_flag_updates_the_live_viewer(tmp_path, monkeypatch, render):
     """`edgs train --viewer` serves a LiveViewer and pushes the splats every --viewer-every steps."""
     import edgs.app.viewer as viewer_module
     from edgs.cli import main
@@ -267,9 +179,11 @@ def test_train_viewer_flag_updates_the_live_viewer(tmp_path, monkeypatch):
     monkeypatch.setattr(viewer_module, "LiveViewer", RecordingViewer)
     write_scene(tmp_path / "scene", n_views=9, width=48, height=32, seed=0, formats=("colmap",))
     rc = main(["train", str(tmp_path / "scene" / "colmap"), "--out", str(tmp_path / "run"), "--init", "sfm",
-               "--steps", "12", "--viewer", "--viewer-port", "0", "--viewer-every", "4", "--quiet"])
+               "--steps", "12", "--viewer", "--viewer-port", "0", "--viewer-every", "4", "--quiet",
+               "--viewer-render", render])
     assert rc == 0
     assert len(made) == 1
+    assert (made[0].renderer is not None) == (render == "server")
     assert made[0].num_updates == 4  # steps 1, 4, 8, 12
     assert made[0].host == "127.0.0.1"
     assert (tmp_path / "run" / "point_cloud.ply").is_file()

@@ -79,7 +79,10 @@ def add_parser(subparsers) -> None:
     view.add_argument("path", help="run folder or .ply file")
     view.add_argument("--host", default="127.0.0.1", help="address to listen on (default: this machine only)")
     view.add_argument("--port", type=int, default=8080, help="port (0: any free port)")
-    view.add_argument("--max-splats", type=int, default=1_000_000, help="show at most this many Gaussians")
+    view.add_argument("--render", default="splats", choices=["splats", "server"],
+                      help="splats: the browser draws the Gaussians (fast, DC colour only); server: rendered here "
+                           "with full SH by the training renderer, streamed (reduced while moving, sharp when still)")
+    view.add_argument("--max-splats", type=int, default=1_000_000, help="--render splats: show at most this many")
     view.add_argument("--no-cameras", action="store_true", help="do not draw the training cameras")
     view.add_argument("--seconds", type=float, default=None, help="stop after this many seconds (default: Ctrl-C)")
     view.set_defaults(func=cmd_view)
@@ -146,7 +149,8 @@ def cmd_view(args) -> int:
     scene = None if args.no_cameras else data.scene
     print(f"viewer: {len(data.gaussians)} Gaussians from {data.ply}")
     serve(data.gaussians, scene=scene, host=args.host, port=args.port, max_splats=args.max_splats,
-          seconds=args.seconds, cameras=None if args.no_cameras or scene is not None else data.cameras)
+          seconds=args.seconds, cameras=None if args.no_cameras or scene is not None else data.cameras,
+          render=args.render, background=data.background)
     return 0
 
 

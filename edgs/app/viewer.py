@@ -1,8 +1,16 @@
 """A browser viewer of Gaussian splats (viser), live during training or of a finished run.
 
-viser renders the splats itself (WebGL, sorted Gaussian splatting in the browser); this
-module converts edgs Gaussians to its arrays (centres, 3x3 covariances, RGB, opacity),
-draws the training cameras as frustums with thumbnails and serves on a local address.
+Two ways to draw the Gaussians (`render=`):
+
+- "splats" (default): viser renders them itself (WebGL, sorted Gaussian splatting in the
+  browser) from arrays this module converts (centres, 3x3 covariances, RGB, opacity). Fast
+  and fluid at any size, but DC colour only: no view-dependent colour.
+- "server": the server renders every browser's camera with the training renderer (full
+  SH; edgs.app.server_render) and streams the frames, at reduced resolution while the
+  camera moves and sharp when it stops. Exact colours; speed is that of the CPU rasteriser
+  (docs/performance.md, "Viewer").
+
+Training cameras are drawn as frustums with thumbnails; it serves on a local address.
 
 For the trainer (`edgs train --viewer`)::
 
@@ -27,6 +35,8 @@ import numpy as np
 
 from edgs.errors import EdgsError
 from edgs.gaussians import SH_C0
+
+RENDER_MODES = ("splats", "server")
 
 
 def splat_arrays(gaussians, max_splats: int | None = None, seed: int = 0) -> dict[str, np.ndarray]:
@@ -142,7 +152,11 @@ class LiveViewer:
         port: TCP port; 0 picks a free one.
         scene: optional edgs Scene whose cameras are drawn as frustums (thumbnails when
             `thumbnails` and the scene has images).
-        max_splats: show at most this many (random subset) to keep the browser fluid.
+        max_splats: show at most this many (random subset) to keep the browser fluid
+            ("splats" mode; "server" renders all of them).
+        render: "splats" (the browser draws DC-colour splats) or "server" (full-SH frames
+            rendered here, see the module docstring).
+        background: RGB in [0, 1] behind the Gaussians in "server" mode (the run's).
         verbose: print the URL.
     """
 
@@ -154,8 +168,13 @@ class LiveViewer:
         max_splats: int | None = 1_000_000,
         thumbnails: bool = True,
         verbose: bool = True,
+        render: str = "splats",
+        background=(0.0, 0.0, 0.0),
     ):
         import viser
+
+        if render not in RENDER_MODES:
+            raise EdgsError(f"viewer: render must be one of {', '.join(RENDER_MODES)}, got '{render}'")
 
         if port == 0:
             port = free_port(host)
@@ -170,6 +189,13 @@ class LiveViewer:
         self._step_text = self.server.gui.add_text("step", initial_value="-", disabled=True)
         self._count_text = self.server.gui.add_text("gaussians", initial_value="0", disabled=True)
         self.num_updates = 0
+        self.render_mode = render
+        self.renderer = None
+        if render == "server":
+            from edgs.app.server_render import ServerRenderer
+
+            self._frame_text = self.server.gui.add_text("frame", initial_value="-", disabled=True)
+            self.renderer = ServerRenderer(self.server, background=background, on_frame=self._show_frame)
         if scene is not None:
             self.add_cameras(scene, thumbnails=thumbnails)
         if verbose:
@@ -188,14 +214,27 @@ class LiveViewer:
         `gaussians`: edgs Gaussians, or the trainer's ParameterDict (means, quats, scales =
         log scales, opacities = logits, sh0, shN), in the same frame as the cameras shown.
         """
-        gaussians = as_gaussians(gaussians)
-        arrays = splat_arrays(gaussians, self.max_splats)
-        self._splats = self.server.scene.add_gaussian_splats("/splats", **arrays)
-        self._count_text.value = f"{len(arrays['centers'])}" + (
-            f" of {len(gaussians)}" if len(arrays["centers"]) < len(gaussians) else ""
-        )
+        if self.renderer is not None:
+            self.renderer.set_gaussians(gaussians)
+            self._count_text.value = str(len(gaussians) if hasattr(gaussians, "means") else len(gaussians["means"]))
+        else:
+            gaussians = as_gaussians(gaussians)
+            arrays = splat_arrays(gaussians, self.max_splats)
+            self._splats = self.server.scene.add_gaussian_splats("/splats", **arrays)
+            self._count_text.value = f"{len(arrays['centers'])}" + (
+                f" of {len(gaussians)}" if len(arrays["centers"]) < len(gaussians) else ""
+            )
         self._step_text.value = "-" if step is None else str(int(step))
         self.num_updates += 1
+
+    def _show_frame(self, client_id: int, frame) -> None:
+        state = "moving" if frame.moving else "still"
+        self._frame_text.value = f"{frame.camera.width}x{frame.camera.height} in {1000 * frame.seconds:.0f} ms ({state})"
+
+    def set_background(self, rgb) -> None:
+        """Colour behind the Gaussians in "server" mode (RGB in [0, 1])."""
+        if self.renderer is not None:
+            self.renderer.background = np.asarray(rgb, dtype=np.float32).reshape(3)
 
     def callback(self, every: int = 100):
         """fn(step, params) for edgs.train.trainer.Trainer(callbacks=[...]): update every N steps."""
@@ -261,6 +300,8 @@ class LiveViewer:
         return False
 
     def close(self) -> None:
+        if self.renderer is not None:
+            self.renderer.close()
         self.server.stop()
 
     def __enter__(self) -> "LiveViewer":
@@ -278,9 +319,13 @@ def serve(
     max_splats: int | None = 1_000_000,
     seconds: float | None = None,
     cameras=None,
+    render: str = "splats",
+    background=(0.0, 0.0, 0.0),
 ) -> None:
-    """Show `gaussians` (and `scene`'s cameras, or `cameras`) until Ctrl-C (or for `seconds`)."""
-    viewer = LiveViewer(host=host, port=port, scene=scene, max_splats=max_splats)
+    """Show `gaussians` (and `scene`'s cameras, or `cameras`) until Ctrl-C (or for `seconds`);
+    render / background: see LiveViewer."""
+    viewer = LiveViewer(host=host, port=port, scene=scene, max_splats=max_splats, render=render,
+                        background=background)
     try:
         viewer.update(gaussians)
         if scene is None and cameras:

@@ -56,6 +56,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--viewer-host", default="127.0.0.1", help="viewer address (default: this machine only)")
     p.add_argument("--viewer-port", type=int, default=8080, help="viewer port (0: any free port)")
     p.add_argument("--viewer-every", type=int, default=100, help="update the viewer every N steps")
+    p.add_argument("--viewer-render", default="splats", choices=["splats", "server"],
+                   help="viewer drawing: browser splats (DC colour) or server frames (full SH, shares the CPU)")
     _add_common(p)
     p.set_defaults(func=cmd_train)
 
@@ -146,10 +148,11 @@ def _train_with_viewer(config, args) -> dict:
     from edgs.app.viewer import LiveViewer
     from edgs.train.trainer import Trainer
 
-    viewer = LiveViewer(host=args.viewer_host, port=args.viewer_port)
+    viewer = LiveViewer(host=args.viewer_host, port=args.viewer_port, render=args.viewer_render)
     try:
         trainer = Trainer(config, progress=not args.quiet, callbacks=[viewer.callback(every=args.viewer_every)])
         trainer.setup(resume=args.resume)
+        viewer.set_background(trainer.background_rgb)
         viewer.add_cameras(trainer.scene)  # the normalised scene: the frame of the live parameters
         return trainer.train()
     finally:
