@@ -20,29 +20,31 @@ def add_parser(subparsers) -> None:
     from edgs.init.config import MATCHERS, NEIGHBOUR_DISTANCES, SAMPLING_MODES, SH_REST_MODES, InitConfig
 
     d = InitConfig()
-    p = subparsers.add_parser("init", help="EDGS dense initialisation: scene folder -> init.ply",
-                              formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = subparsers.add_parser("init", help="EDGS dense initialisation: scene folder -> init.ply")
     p.add_argument("scene", help="scene folder (COLMAP, NeRF-synthetic, transforms.json, LLFF)")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--format", default=None, help="force the scene format")
+    p.add_argument("--format", default=None, help="force the scene format (default: detect it)")
     p.add_argument("--data-factor", type=int, default=None,
-                   help="image downscale factor (1, or the largest images_N/ of a COLMAP / LLFF scene without images/)")
+                   help="image downscale factor (default: 1, or the largest images_N/ of a COLMAP / LLFF scene "
+                        "without images/)")
     p.add_argument("--test-every", type=int, default=8, help="hold out every N-th view (not used for init)")
-    p.add_argument("--matcher", choices=MATCHERS, default=d.matcher)
+    p.add_argument("--matcher", choices=MATCHERS, default=d.matcher, help="dense matcher")
     p.add_argument("--refs", type=int, default=d.num_references, help="reference-view budget")
     p.add_argument("--neighbours", type=int, default=d.num_neighbours, help="nearest neighbours per reference")
     p.add_argument("--distance", choices=NEIGHBOUR_DISTANCES, default=d.neighbour_distance, help="camera distance")
     p.add_argument("--samples", type=int, default=d.samples_per_reference, help="points sampled per reference")
-    p.add_argument("--match-max-side", type=int, default=None, help="matcher working resolution (longest side, px)")
+    p.add_argument("--match-max-side", type=int, default=None, help="matcher working resolution (longest side, px; default: the training resolution)")
     p.add_argument("--tau-corr", type=float, default=d.tau_corr, help="confidence threshold")
     p.add_argument("--tau-proj-ndc", type=float, default=d.tau_proj_ndc, help="reprojection threshold (NDC units)")
-    p.add_argument("--tau-proj-px", type=float, default=None, help="reprojection threshold in pixels (overrides NDC)")
-    p.add_argument("--no-confidence-filter", action="store_true")
-    p.add_argument("--no-reprojection-filter", action="store_true")
-    p.add_argument("--sampling", choices=SAMPLING_MODES, default=d.sampling)
+    p.add_argument("--tau-proj-px", type=float, default=None, help="reprojection threshold in pixels (default: from --tau-proj-ndc)")
+    p.add_argument("--no-confidence-filter", action="store_true", help="ablation: keep matches below --tau-corr")
+    p.add_argument("--no-reprojection-filter", action="store_true", help="ablation: keep points beyond tau_proj")
+    p.add_argument("--sampling", choices=SAMPLING_MODES, default=d.sampling,
+                   help="uniform over passing pixels (the paper) or proportional to confidence")
     p.add_argument("--multiview", action="store_true", help="multi-view refinement of points matched in several neighbours")
     p.add_argument("--no-sh", action="store_true", help="DC colour only (no SH fit)")
-    p.add_argument("--sh-rest-mode", choices=SH_REST_MODES, default=d.sh_rest_mode)
+    p.add_argument("--sh-rest-mode", choices=SH_REST_MODES, default=d.sh_rest_mode,
+                   help="residual: higher SH bands fitted to what the reference colour leaves; paper: the supplement's")
     p.add_argument("--scale-k", type=float, default=d.scale_k, help="sigma <= k * depth / focal_px")
     p.add_argument("--scale-knn", type=float, default=d.scale_knn,
                    help="sigma = min(pixel rule, this x RMS distance to the 3 nearest points); 0 = pixel rule only")
@@ -57,11 +59,11 @@ def add_parser(subparsers) -> None:
                    help="also reject matches farther than this from their epipolar line (px); 0 = off (the paper)")
     p.add_argument("--quality-views", type=int, default=8,
                    help="training views rendered from the init for its step-0 PSNR and mean alpha in init.json")
-    p.add_argument("--roma-weights", default=None, help="roma_outdoor.pth (or EDGS_ROMA_WEIGHTS)")
-    p.add_argument("--dinov2-weights", default=None, help="dinov2_vitl14_pretrain.pth (or EDGS_DINOV2_WEIGHTS)")
-    p.add_argument("--point-cloud", default=None, help=".ply with colours used instead of matching")
-    p.add_argument("--device", default=d.device)
-    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--roma-weights", default=None, help="roma_outdoor.pth (default: $EDGS_ROMA_WEIGHTS or the torch hub cache)")
+    p.add_argument("--dinov2-weights", default=None, help="dinov2_vitl14_pretrain.pth (default: $EDGS_DINOV2_WEIGHTS or the torch hub cache)")
+    p.add_argument("--point-cloud", default=None, help=".ply with colours used instead of matching (default: none, dense matching)")
+    p.add_argument("--device", default=d.device, help="torch device of the matcher (RoMa)")
+    p.add_argument("--seed", type=int, default=d.seed, help="random seed of k-means and sampling")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run_init)
 
@@ -142,11 +144,13 @@ def save_match_plot(path: Path, scene, preview: dict) -> None:
 def run_init(args: argparse.Namespace) -> int:
     from edgs.init.pipeline import initialize
     from edgs.io.ply import write_ply
+    from edgs.memory import check_init_memory
     from edgs.scene.loaders import load_scene
 
     config = config_from_args(args)
     config.validate()
     scene = load_scene(args.scene, format=args.format, data_factor=args.data_factor, test_every=args.test_every)
+    check_init_memory(scene, config)
     from edgs.train.trainer import resolve_background
 
     from edgs.init.report import evenly_spaced, render_quality

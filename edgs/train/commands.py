@@ -22,38 +22,60 @@ def _steps_list(text: str) -> list[int]:
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--init", default=None, help="edgs | sfm | random | ply:PATH (default edgs)")
+    """The training flags of `edgs train` and `edgs run`. Their defaults are None ("not given": the --config
+    file's or TrainConfig's value applies), so each help states TrainConfig's default itself."""
+    from edgs.init.config import InitConfig
+    from edgs.train.config import TrainConfig
+
+    d, e = TrainConfig(), InitConfig()
+    steps = ",".join(str(s) for s in d.eval.steps)
+    p.add_argument("--init", default=None, help=f"edgs | sfm | random | ply:PATH (default: {d.init.method})")
+    p.add_argument("--init-refs", type=int, default=None,
+                   help=f"EDGS init: reference-view budget (default: {e.num_references}; Gaussians = refs x samples)")
+    p.add_argument("--init-samples", type=int, default=None,
+                   help=f"EDGS init: points sampled per reference (default: {e.samples_per_reference})")
     p.add_argument("--strategy", default=None, choices=["none", "3dgs", "mcmc"],
-                   help="density control: none (EDGS, default), 3dgs (gsplat DefaultStrategy), mcmc")
-    p.add_argument("--steps", type=int, default=None, help="optimisation steps (default 30000)")
-    p.add_argument("--data-factor", type=int, default=None, help="image downscale factor (default: 1, or the largest images_N/ of a COLMAP / LLFF scene without images/)")
-    p.add_argument("--eval-steps", type=_steps_list, default=None, help="steps to evaluate at, e.g. 1000,7000")
-    p.add_argument("--eval-every", type=int, default=None, help="also evaluate every N steps")
-    p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--device", default=None, help="auto | cpu | cuda[:i]")
+                   help="density control: none (EDGS), 3dgs (gsplat DefaultStrategy), mcmc "
+                        f"(default: {d.strategy.name})")
+    p.add_argument("--steps", type=int, default=None, help=f"optimisation steps (default: {d.steps})")
+    p.add_argument("--data-factor", type=int, default=None,
+                   help="image downscale factor (default: 1, or the largest images_N/ of a COLMAP / LLFF scene "
+                        "without images/)")
+    p.add_argument("--eval-steps", type=_steps_list, default=None,
+                   help=f"steps to evaluate at, e.g. 1000,7000 (default: {steps})")
+    p.add_argument("--eval-every", type=int, default=None,
+                   help=f"also evaluate every N steps (default: {d.eval.every}, i.e. steps // 20; 0: off)")
+    p.add_argument("--seed", type=int, default=None, help=f"random seed (default: {d.seed})")
+    p.add_argument("--device", default=None, help=f"auto | cpu | cuda[:i] (default: {d.device})")
     p.add_argument("--scale-schedule", action=argparse.BooleanOptionalAction, default=None,
                    help="scale every step threshold of the authors' 30k-step schedule (position-LR decay and 8k cap, "
                         "15k prune/opacity decay, ADC/MCMC refine windows and opacity reset, SH degree every 1k) "
                         "by --steps/30000 (default: on, for EDGS, 3DGS and MCMC alike); --no-scale-schedule keeps "
                         "the authors' exact 30k thresholds")
     p.add_argument("--background", default=None,
-                   help="auto (scene's for blender data, else black) | scene | black | white | r,g,b")
-    p.add_argument("--random-background", action="store_true", default=None)
-    p.add_argument("--checkpoint-every", type=int, default=None)
+                   help="auto (scene's for blender data, else black) | scene | black | white | r,g,b "
+                        f"(default: {d.background})")
+    p.add_argument("--random-background", action="store_true", default=None,
+                   help="a random background colour every step")
+    p.add_argument("--checkpoint-every", type=int, default=None,
+                   help=f"write a checkpoint every N steps (default: {d.checkpoint_every}; 0: none)")
     p.add_argument("--lpips-weights", default=None,
-                   help="folder with vgg16-397923af.pth and the lpips v0.1 vgg.pth (or 'BACKBONE,HEADS')")
-    p.add_argument("--config", default=None, help="YAML/JSON file with TrainConfig values (CLI flags win)")
+                   help="folder with vgg16-397923af.pth and the lpips v0.1 vgg.pth (or 'BACKBONE,HEADS'; default: "
+                        "none, LPIPS is then reported as null)")
+    p.add_argument("--config", default=None,
+                   help="YAML/JSON file with TrainConfig values; CLI flags win (default: none)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser("train", help="optimise Gaussians on a scene (EDGS init by default)")
-    p.add_argument("scene", nargs="?", default=None, help="scene folder (colmap, blender, ...)")
+    p.add_argument("scene", nargs="?", default=None,
+                   help="scene folder (colmap, blender, ...; default: the scene of --config)")
     p.add_argument("--out", required=True, help="run folder")
-    p.add_argument("--format", default=None, help="scene format (default: detect)")
+    p.add_argument("--format", default=None, help="scene format (default: detect it)")
     p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --out")
     p.add_argument("--viewer", action="store_true", help="show training live in a browser viewer (viser)")
-    p.add_argument("--viewer-host", default="127.0.0.1", help="viewer address (default: this machine only)")
+    p.add_argument("--viewer-host", default="127.0.0.1", help="viewer address (default: 127.0.0.1, this machine only)")
     p.add_argument("--viewer-port", type=int, default=8080, help="viewer port (0: any free port)")
     p.add_argument("--viewer-every", type=int, default=100, help="update the viewer every N steps")
     p.add_argument("--viewer-render", default="splats", choices=["splats", "server"],
@@ -62,20 +84,21 @@ def add_parser(subparsers) -> None:
     p.set_defaults(func=cmd_train)
 
     e = subparsers.add_parser("eval", help="re-evaluate a finished run (3DGS protocol)")
-    e.add_argument("run_dir")
-    e.add_argument("--lpips-weights", default=None)
-    e.add_argument("--device", default="auto")
+    e.add_argument("run_dir", help="a finished run folder (edgs train --out)")
+    e.add_argument("--lpips-weights", default=None,
+                   help="folder with the LPIPS-VGG weights (default: none, LPIPS is then reported as null)")
+    e.add_argument("--device", default="auto", help="auto | cpu | cuda")
     e.set_defaults(func=cmd_eval)
 
     d = subparsers.add_parser("demo", help="generate a small scene, initialise, train, evaluate (~1.5-3 min on 2 CPU cores)")
-    d.add_argument("--out", required=True)
+    d.add_argument("--out", required=True, help="output folder (the scene in OUT/scene, the run in OUT/run)")
     d.add_argument("--init", default=None, help="edgs (default when available) | sfm | random")
-    d.add_argument("--steps", type=int, default=DEMO["steps"])
-    d.add_argument("--views", type=int, default=DEMO["n_views"])
-    d.add_argument("--width", type=int, default=DEMO["width"])
-    d.add_argument("--height", type=int, default=DEMO["height"])
-    d.add_argument("--seed", type=int, default=DEMO["seed"])
-    d.add_argument("--quiet", action="store_true")
+    d.add_argument("--steps", type=int, default=DEMO["steps"], help="optimisation steps")
+    d.add_argument("--views", type=int, default=DEMO["n_views"], help="cameras of the generated scene")
+    d.add_argument("--width", type=int, default=DEMO["width"], help="image width (px)")
+    d.add_argument("--height", type=int, default=DEMO["height"], help="image height (px)")
+    d.add_argument("--seed", type=int, default=DEMO["seed"], help="random seed of the scene and training")
+    d.add_argument("--quiet", action="store_true", help="no progress bars")
     d.set_defaults(func=cmd_demo)
 
 
@@ -108,6 +131,11 @@ def config_from_args(args, base=None):
             init = {"method": spec}
         else:
             raise EdgsError(f"--init {spec}: expected edgs, sfm, random or ply:PATH")
+    budget = {key: getattr(args, flag) for flag, key in (("init_refs", "num_references"),
+                                                          ("init_samples", "samples_per_reference"))
+              if getattr(args, flag, None) is not None}
+    if budget:
+        init = {**init, "edgs": {**config.init.edgs, **budget}}
     if getattr(args, "eval_steps", None) is not None:
         evals["steps"] = args.eval_steps
     if getattr(args, "eval_every", None) is not None:

@@ -32,6 +32,7 @@ import torch
 from edgs.errors import EdgsError
 from edgs.gaussians import Gaussians, knn_scales, num_sh_bases
 from edgs.io.checkpoint import latest_checkpoint, load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from edgs.memory import check_training_memory
 from edgs.train import schedules
 from edgs.train.config import TrainConfig, save_config, to_dict
 from edgs.train.losses import photometric_loss
@@ -206,6 +207,7 @@ class Trainer:
             if self._world_scene is None:
                 self._world_scene = load_world_scene(cfg)
             self.world_scene = self._world_scene
+            check_training_memory(cfg, self.world_scene, self.device)  # before any image is cached
             self.scene = self.world_scene.normalized()
             if not self.scene.train_ids:
                 raise EdgsError(f"{self.scene.root}: scene has no training views")
