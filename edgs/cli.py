@@ -21,8 +21,37 @@ COMMAND_MODULES = [
 ]
 
 
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Every option's help ends with its default: "(default: X)" is added unless the help already says
+    what the default is (options whose default None means "decided later" state it themselves)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        unset = action.default is None or action.default is False or action.default == argparse.SUPPRESS
+        if "default" in text.lower() or unset or action.nargs == 0:
+            return text
+        return f"{text} (default: %(default)s)"
+
+
+class _SubCommands(argparse._SubParsersAction):
+    """Sub-command parsers whose own --help opens with the one-line help the command list shows."""
+
+    def add_parser(self, name, **kwargs):
+        kwargs.setdefault("description", kwargs.get("help"))
+        return super().add_parser(name, **kwargs)
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse's parser with HelpFormatter for itself and every sub-command parser it creates."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs["formatter_class"] = HelpFormatter
+        super().__init__(*args, **kwargs)
+        self.register("action", "parsers", _SubCommands)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="edgs", description="EDGS: dense-initialised 3D Gaussian Splatting.")
+    parser = ArgumentParser(prog="edgs", description="EDGS: dense-initialised 3D Gaussian Splatting.")
     parser.add_argument("--version", action="store_true", help="print the version and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:

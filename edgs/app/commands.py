@@ -50,7 +50,7 @@ def add_parser(subparsers) -> None:
     sfm.add_argument("--out", required=True, help="output scene folder (images/, sparse/0/, sfm_report.json)")
     sfm.add_argument("--known-poses", action="store_true",
                      help="INPUT already has poses: only triangulate sparse points with the poses fixed")
-    sfm.add_argument("--format", default=None, help="--known-poses: scene format of INPUT (default: detect)")
+    sfm.add_argument("--format", default=None, help="--known-poses: scene format of INPUT (default: detect it)")
     sfm.add_argument("--data-factor", type=int, default=None,
                      help="--known-poses: image downscale factor (default: 1, or the largest images_N/ of a "
                           "COLMAP / LLFF scene without images/)")
@@ -61,11 +61,11 @@ def add_parser(subparsers) -> None:
     run = subparsers.add_parser("run", help="photos/video/scene -> SfM -> init -> train -> evaluate -> .ply + video")
     run.add_argument("input", help="folder of photos, a video file, or a posed scene folder")
     run.add_argument("--out", required=True, help="run folder")
-    run.add_argument("--format", default=None, help="scene format when INPUT is a posed scene (default: detect)")
+    run.add_argument("--format", default=None, help="scene format when INPUT is a posed scene (default: detect it)")
     run.add_argument("--video-path", default="orbit", choices=["orbit", "spiral", "train", "none"],
                      help="camera path of the result video (none: no video)")
     run.add_argument("--video-frames", type=int, default=120, help="frames of the result video")
-    run.add_argument("--fps", type=float, default=30.0)
+    run.add_argument("--fps", type=float, default=30.0, help="frame rate of the result video")
     _add_sfm_options(run)
     try:
         from edgs.train.commands import _add_common as add_train_options
@@ -77,7 +77,7 @@ def add_parser(subparsers) -> None:
 
     view = subparsers.add_parser("view", help="browser viewer (viser) of a run's splats and cameras")
     view.add_argument("path", help="run folder or .ply file")
-    view.add_argument("--host", default="127.0.0.1", help="address to listen on (default: this machine only)")
+    view.add_argument("--host", default="127.0.0.1", help="address to listen on (default: 127.0.0.1, this machine only)")
     view.add_argument("--port", type=int, default=8080, help="port (0: any free port)")
     view.add_argument("--render", default="splats", choices=["splats", "server"],
                       help="splats: the browser draws the Gaussians (fast, DC colour only); server: rendered here "
@@ -91,11 +91,11 @@ def add_parser(subparsers) -> None:
     render.add_argument("run_dir", help="run folder (point_cloud.ply + config.yaml or cameras.json)")
     render.add_argument("--path", default="orbit", choices=["orbit", "spiral", "train"], help="camera path")
     render.add_argument("--out", default=None, help="video file (default RUN_DIR/<path>.mp4)")
-    render.add_argument("--frames", type=int, default=120)
-    render.add_argument("--fps", type=float, default=30.0)
-    render.add_argument("--png-dir", default=None, help="also write the frames as PNG files here")
+    render.add_argument("--frames", type=int, default=120, help="frames of the video")
+    render.add_argument("--fps", type=float, default=30.0, help="frame rate")
+    render.add_argument("--png-dir", default=None, help="also write the frames as PNG files here (default: no PNGs)")
     render.add_argument("--width", type=int, default=None, help="frame width (default: the training cameras')")
-    render.add_argument("--height", type=int, default=None, help="frame height")
+    render.add_argument("--height", type=int, default=None, help="frame height (default: the training cameras')")
     render.add_argument("--device", default="auto", help="auto | cpu | cuda")
     render.add_argument("--background", default=None, help="r,g,b in [0, 1] (default: the scene's)")
     render.set_defaults(func=cmd_render)

@@ -24,7 +24,7 @@ def add_parser(subparsers) -> None:
                         "(default: the preset's, else lego,fern)")
     p.add_argument("--configs", default=None, help="comma separated configuration names (default: all of the suite)")
     p.add_argument("--budget", choices=sorted(BUDGETS), default=None, help="default: the preset's, else quick")
-    p.add_argument("--steps", type=int, default=None, help="override the budget's step count")
+    p.add_argument("--steps", type=int, default=None, help="override the budget's step count (default: the budget's)")
     p.add_argument("--out", default="runs/bench", help="result files and run folders (default runs/bench)")
     p.add_argument("--report", default="docs/paper_results.md", help="markdown report to (re)write")
     p.add_argument("--figures", default=None, help="PNG folder (default: <report dir>/figures)")
@@ -35,7 +35,7 @@ def add_parser(subparsers) -> None:
                    help="recompute finished configurations whose results came from other code (see the report)")
     p.add_argument("--report-only", action="store_true", help="only regenerate the report from existing results")
     p.add_argument("--list", action="store_true", help="print the jobs and exit")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
 
 

@@ -13,7 +13,7 @@ def add_parser(subparsers) -> None:
 
     info = sub.add_parser("info", help="summarise a scene folder (COLMAP, NeRF-synthetic, transforms.json, LLFF)")
     info.add_argument("path", help="scene folder")
-    info.add_argument("--format", default=None, choices=["colmap", "blender", "transforms", "llff"], help="force a format")
+    info.add_argument("--format", default=None, choices=["colmap", "blender", "transforms", "llff"], help="force a format (default: detect it from the folder's contents)")
     info.add_argument("--data-factor", type=int, default=None,
                       help="image downscale factor, using images_N/ when present (default: 1, or the largest "
                            "images_N/ of a COLMAP / LLFF scene without images/)")
@@ -24,15 +24,16 @@ def add_parser(subparsers) -> None:
 
     make = sub.add_parser("make", help="render the procedural synthetic scene with analytic ground truth")
     make.add_argument("out", help="output folder")
-    make.add_argument("--views", type=int, default=40)
-    make.add_argument("--width", type=int, default=256)
-    make.add_argument("--height", type=int, default=192)
-    make.add_argument("--seed", type=int, default=0)
+    make.add_argument("--views", type=int, default=40, help="number of cameras")
+    make.add_argument("--width", type=int, default=256, help="image width (px)")
+    make.add_argument("--height", type=int, default=192, help="image height (px)")
+    make.add_argument("--seed", type=int, default=0, help="random seed of the scene and the cameras")
     make.add_argument(
         "--formats", nargs="+", default=["colmap", "blender"],
         help="layouts to write: colmap blender transforms llff (space or comma separated)",
     )
-    make.add_argument("--distortion", default=None, help="k1,k2,p1,p2: render COLMAP/transforms images through an OPENCV camera")
+    make.add_argument("--distortion", default=None, help="k1,k2,p1,p2: render COLMAP/transforms images through an OPENCV camera "
+                                                                   "(default: none, pinhole images)")
     make.set_defaults(func=run_make)
 
 
