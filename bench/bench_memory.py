@@ -127,7 +127,8 @@ def estimate(row: dict) -> int:
     if row["what"] == "train":
         est = memory.estimate_training(row["size"], row["width"], row["height"], row["sh_degree"], row["cached_images"])
     else:
-        est = memory.estimate_init(row["refs"], row["samples"], 2, row["width"], row["height"], row["train_images"])
+        est = memory.estimate_init(row["refs"], row["samples"], 2, row["width"], row["height"],
+                                   memory.images_cached_by_init(row["refs"], 2, row["train_images"]))
     return est.total
 
 

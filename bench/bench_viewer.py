@@ -5,7 +5,8 @@
 For N random Gaussians (SH degree 3, in the view, 1-5 px; bench_memory.random_gaussians) the time of one
 frame as the viewer makes it: render_image (the training renderer, no gradients), conversion to 8 bits and
 the JPEG encoding viser does, at the full canvas size and at the sizes the viewer drops to while the camera
-moves (scale 0.5 and 0.25 per axis). Medians over --repeats after one warm-up frame.
+moves (scale 0.5 and 0.25 per axis). Medians over --repeats after one warm-up frame: wall ms / process CPU ms
+(all threads; time-slicing with other processes inflates the first, not the second).
 """
 from __future__ import annotations
 
@@ -21,21 +22,23 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import edgs  # noqa: E402,F401  (OMP_WAIT_POLICY before torch)
 
 
-def frame_seconds(params, camera, repeats: int) -> float:
+def frame_seconds(params, camera, repeats: int) -> tuple[float, float]:
+    """Median (wall, process CPU) seconds of a frame."""
     import cv2
     import numpy as np
 
     from edgs.train.rendering import render_image
 
-    times = []
+    wall, cpu = [], []
     for k in range(repeats + 1):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         image = render_image(params, camera, 3, (0.0, 0.0, 0.0))
         pixels = (image.numpy() * 255.0 + 0.5).astype(np.uint8)
         cv2.imencode(".jpeg", pixels[..., ::-1], [int(cv2.IMWRITE_JPEG_QUALITY), 92])
         if k:
-            times.append(time.perf_counter() - start)
-    return statistics.median(times)
+            wall.append(time.perf_counter() - start)
+            cpu.append(time.process_time() - start_cpu)
+    return statistics.median(wall), statistics.median(cpu)
 
 
 def main() -> None:
@@ -51,7 +54,8 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=5, help="frames timed per size")
     args = p.parse_args()
     scales = (1.0, 0.5, 0.25)
-    print(f"{'gaussians':>10} " + " ".join(f"{f'{round(args.width * s)}x{round(args.height * s)} ms':>14}" for s in scales))
+    print(f"{'gaussians':>10} " + " ".join(f"{f'{round(args.width * s)}x{round(args.height * s)}':>16}" for s in scales)
+          + "   (wall ms / CPU ms)")
     for size in (int(float(s)) for s in args.sizes.split(",")):
         params = render_params(random_gaussians(size, args.width, args.height))
         row = []
@@ -59,7 +63,7 @@ def main() -> None:
             w, h = round(args.width * s), round(args.height * s)
             camera = camera_for(args.width, args.height).scaled(1 / s, width=w, height=h)
             row.append(frame_seconds(params, camera, args.repeats))
-        print(f"{size:>10} " + " ".join(f"{1000 * t:>14.0f}" for t in row), flush=True)
+        print(f"{size:>10} " + " ".join(f"{f'{1000 * w:.0f} / {1000 * c:.0f}':>16}" for w, c in row), flush=True)
         del params
 
 

@@ -1,7 +1,7 @@
 """How much memory a run will need, how much there is, and a guard that stops a run before it starts.
 
     estimate = estimate_training(num_gaussians=3_600_000, width=1216, height=832, sh_degree=3, num_images=180)
-    check_memory(estimate, "edgs train", "--data-factor 2")   # EdgsError when it does not fit
+    check_memory(estimate, "--data-factor 2")   # EdgsError naming both numbers when it does not fit
 
 The estimates are peaks of the resident set (bytes), interpreter included, from a linear model whose
 coefficients were measured on the CPU path by bench/bench_memory.py (docs/performance.md, "Memory"):
@@ -23,8 +23,8 @@ from edgs.errors import EdgsError
 
 GIB = 1024 ** 3
 BASE_BYTES = 400 * 1024 ** 2       # python + torch + edgs + cv2/numba imported, allocator slack
-TRAIN_PER_PIXEL = 320              # render, alpha, loss / SSIM maps and their gradients, per pixel of the view
-TRAIN_EXTRA_PER_GAUSSIAN = 190     # projection / rasteriser buffers and the concatenated SH, per Gaussian
+TRAIN_PER_PIXEL = 160              # render, alpha, loss / SSIM maps and their gradients, per pixel of the view
+TRAIN_EXTRA_PER_GAUSSIAN = 380     # projection / rasteriser buffers and the concatenated SH, per Gaussian
 INIT_PER_SAMPLE = 850              # kept points + SH of every reference, then their union and kNN scales
 INIT_PER_REFERENCE_PIXEL = 180     # per neighbour and pixel: matches, triangulated points, errors, masks
 IMAGE_BYTES_PER_PIXEL = 12         # cached float32 RGB
@@ -50,7 +50,8 @@ class MemoryEstimate:
 
 
 def gib(num_bytes: float) -> str:
-    return f"{num_bytes / GIB:.1f} GiB"
+    value = num_bytes / GIB
+    return f"{value:.2f} GiB" if value < 10 else f"{value:.1f} GiB"
 
 
 def _estimate(parts: dict[str, float], phase: str) -> MemoryEstimate:
@@ -138,11 +139,11 @@ def _cgroup_headroom() -> int | None:
         return None
 
 
-def check_memory(estimate: MemoryEstimate, what: str, lower_with: str, available: int | None = None) -> None:
+def check_memory(estimate: MemoryEstimate, lower_with: str, available: int | None = None) -> None:
     """EdgsError when `estimate` exceeds the available memory, naming both and the flags that lower it.
 
-    what: the run ("edgs train"); lower_with: the flags, e.g. "--data-factor 2 or fewer references
-    (--refs) and samples (--samples)". EDGS_MEMORY_CHECK=0 skips the check.
+    lower_with: the flags, e.g. "--data-factor N or fewer references (--refs)". EDGS_MEMORY_CHECK=0 skips
+    the check; available: bytes (default: available_memory()).
     """
     if os.environ.get("EDGS_MEMORY_CHECK", "1").strip() == "0":
         return
@@ -151,7 +152,7 @@ def check_memory(estimate: MemoryEstimate, what: str, lower_with: str, available
         available, source = available_memory()
     if estimate.total > available:
         raise EdgsError(
-            f"{what}: this run needs about {gib(estimate.total)} of memory ({estimate.describe()}) but only "
+            f"not enough memory: this run needs about {gib(estimate.total)} ({estimate.describe()}) but only "
             f"{gib(available)} is available ({source}). Lower it with {lower_with}; or set EDGS_MEMORY_CHECK=0 "
             "to start anyway (the system may then kill the process)")
 
@@ -168,18 +169,26 @@ def _has_alpha(scene) -> bool:
     return scene.format == "blender"  # RGBA images: their alpha is cached next to the colours
 
 
-def init_estimate(scene, init_config) -> MemoryEstimate:
-    """Peak of edgs.init.initialize(scene, init_config) (an InitConfig) on the CPU."""
+def images_cached_by_init(references: int, neighbours: int, train_images: int) -> int:
+    """At most how many training images the EDGS init decodes and keeps (references and their neighbours)."""
+    return min(train_images, references * (1 + neighbours))
+
+
+def init_estimate(scene, init_config, all_images: bool = False) -> MemoryEstimate:
+    """Peak of edgs.init.initialize(scene, init_config) (an InitConfig) on the CPU. The init caches the
+    images of its references and their neighbours; all_images: every training image is cached already
+    (the trainer's case)."""
     width, height, count = _largest_view(scene)
     refs = min(init_config.num_references, count)
     neighbours = min(init_config.num_neighbours, max(count - 1, 1))
-    return estimate_init(refs, init_config.samples_per_reference, neighbours, width, height, count,
+    images = count if all_images else images_cached_by_init(refs, neighbours, count)
+    return estimate_init(refs, init_config.samples_per_reference, neighbours, width, height, images,
                          init_config.fill_holes, _has_alpha(scene))
 
 
-def check_init_memory(scene, init_config, what: str = "edgs init") -> None:
+def check_init_memory(scene, init_config) -> None:
     """EdgsError before an EDGS initialisation that would not fit in memory."""
-    check_memory(init_estimate(scene, init_config), what,
+    check_memory(init_estimate(scene, init_config),
                  "--data-factor N (1/N^2 of the pixels), fewer references (--refs) or fewer samples per reference "
                  "(--samples; Gaussians = references x samples)")
 
@@ -232,12 +241,12 @@ def training_estimate(config, scene, device=None) -> MemoryEstimate:
         return steps
     from edgs.init.config import InitConfig
 
-    init = init_estimate(scene, InitConfig(**config.init.edgs))
+    init = init_estimate(scene, InitConfig(**config.init.edgs), all_images=True)
     return init if init.total > steps.total else steps
 
 
 def check_training_memory(config, scene, device=None) -> None:
     """EdgsError before a training run (TrainConfig on a loaded scene) that would not fit in memory."""
     _, flag = training_gaussians(config, scene)
-    check_memory(training_estimate(config, scene, device), "edgs train",
+    check_memory(training_estimate(config, scene, device),
                  f"--data-factor N (1/N^2 of the pixels) or {flag}")

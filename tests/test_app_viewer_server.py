@@ -10,7 +10,6 @@ import math
 import time
 
 import numpy as np
-import pytest
 import torch
 
 from _browser import Browser
