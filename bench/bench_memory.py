@@ -112,13 +112,23 @@ def child_init(args) -> dict:
     scene = load_scene(args.scene_dir).normalized()
     baseline = proc_status_bytes("VmRSS")
     t0 = time.perf_counter()
-    result = initialize(scene, InitConfig(num_references=int(args.refs), samples_per_reference=args.samples),
-                        progress=False)
+    config = InitConfig(num_references=int(args.refs), samples_per_reference=args.samples)
+    result = initialize(scene, config, progress=False, background=(0.0, 0.0, 0.0))
     cam = scene.train_cameras[0]
     return {"what": "init", "refs": int(args.refs), "samples": args.samples, "size": len(result.gaussians),
+            "fill_holes": config.fill_holes, "fill_gate_views": config.fill_gate_views,
             "width": cam.width, "height": cam.height, "train_images": len(scene.train_ids),
             "cached_images": len(scene._cache), "seconds": time.perf_counter() - t0,
             "baseline_bytes": baseline, "peak_bytes": proc_status_bytes("VmHWM")}
+
+
+def init_row_estimate(row: dict):
+    """edgs.memory's estimate for an init row (the InitConfig defaults apart from refs and samples)."""
+    from edgs import memory
+    from edgs.init.config import InitConfig
+
+    config = InitConfig(num_references=row["refs"], samples_per_reference=row["samples"])
+    return memory.init_config_estimate(config, row["width"], row["height"], row["train_images"])
 
 
 def estimate(row: dict) -> int:
@@ -127,8 +137,7 @@ def estimate(row: dict) -> int:
     if row["what"] == "train":
         est = memory.estimate_training(row["size"], row["width"], row["height"], row["sh_degree"], row["cached_images"])
     else:
-        est = memory.estimate_init(row["refs"], row["samples"], 2, row["width"], row["height"],
-                                   memory.images_cached_by_init(row["refs"], 2, row["train_images"]))
+        est = init_row_estimate(row)
     return est.total
 
 

@@ -27,6 +27,8 @@ TRAIN_PER_PIXEL = 160              # render, alpha, loss / SSIM maps and their g
 TRAIN_EXTRA_PER_GAUSSIAN = 380     # projection / rasteriser buffers and the concatenated SH, per Gaussian
 INIT_PER_SAMPLE = 850              # kept points + SH of every reference, then their union and kNN scales
 INIT_PER_REFERENCE_PIXEL = 180     # per neighbour and pixel: matches, triangulated points, errors, masks
+HOLES_PER_SAMPLE = 84              # hole filling: a copy of the matched points and their projection
+HOLES_PER_GATE_PIXEL = 4           # hole filling: the float32 z-buffer of every gate view
 IMAGE_BYTES_PER_PIXEL = 12         # cached float32 RGB
 ALPHA_BYTES_PER_PIXEL = 4          # cached float32 alpha (RGBA scenes)
 
@@ -73,15 +75,20 @@ def estimate_training(num_gaussians: int, width: int, height: int, sh_degree: in
 
 
 def estimate_init(num_references: int, samples_per_reference: int, num_neighbours: int, width: int, height: int,
-                  num_images: int, fill_holes: float = 0.0, alpha: bool = False) -> MemoryEstimate:
+                  num_images: int, fill_holes: float = 0.0, alpha: bool = False, gate_views: int = 0) -> MemoryEstimate:
     """Peak bytes of the EDGS initialisation: every reference's samples kept until their union, one
-    reference's dense matches at a time, `num_images` training images cached."""
-    samples = num_references * samples_per_reference * (1.0 + fill_holes)
+    reference's dense matches at a time, `num_images` training images cached; with hole filling
+    (fill_holes > 0) up to fill_holes x samples more points (more where a reference's matches cover less
+    than half of it) and the z-buffers of `gate_views` views."""
+    matched = num_references * samples_per_reference
+    samples = matched * (1.0 + fill_holes)
+    holes = (HOLES_PER_SAMPLE * matched + HOLES_PER_GATE_PIXEL * width * height * gate_views) if fill_holes > 0 else 0
     return _estimate({
         "interpreter": BASE_BYTES,
         f"{_count(samples)} initial points": INIT_PER_SAMPLE * samples,
         f"dense matches {width}x{height} x {num_neighbours}": INIT_PER_REFERENCE_PIXEL * num_neighbours * width * height,
         f"{num_images} cached images": _image_bytes(width, height, alpha) * num_images,
+        f"hole filling over {gate_views} views": holes,
     }, "EDGS init")
 
 
@@ -169,21 +176,38 @@ def _has_alpha(scene) -> bool:
     return scene.format == "blender"  # RGBA images: their alpha is cached next to the colours
 
 
-def images_cached_by_init(references: int, neighbours: int, train_images: int) -> int:
-    """At most how many training images the EDGS init decodes and keeps (references and their neighbours)."""
-    return min(train_images, references * (1 + neighbours))
+def images_cached_by_init(references: int, neighbours: int, train_images: int, gate_views: int = 0) -> int:
+    """At most how many training images the EDGS init decodes and keeps: references, their neighbours and
+    the views hole filling gates against."""
+    return min(train_images, references * (1 + neighbours + gate_views))
+
+
+def gate_views(init_config, train_images: int) -> int:
+    """Training views whose z-buffers hole filling builds (0 without hole filling)."""
+    if init_config.fill_holes <= 0:
+        return 0
+    refs = min(init_config.num_references, train_images)
+    per_reference = min(getattr(init_config, "fill_gate_views", train_images), max(train_images - 1, 0))
+    return min(train_images, refs * (1 + per_reference))
+
+
+def init_config_estimate(init_config, width: int, height: int, train_images: int, alpha: bool = False,
+                         all_images: bool = False) -> MemoryEstimate:
+    """Peak of edgs.init.initialize with `init_config` (an InitConfig) on the CPU for `train_images` views of
+    width x height. The init caches the images it reads (references, neighbours, hole-filling gates);
+    all_images: every training image is cached already (the trainer's case)."""
+    refs = min(init_config.num_references, train_images)
+    neighbours = min(init_config.num_neighbours, max(train_images - 1, 1))
+    gates = gate_views(init_config, train_images)
+    images = train_images if all_images else max(images_cached_by_init(refs, neighbours, train_images), gates)
+    return estimate_init(refs, init_config.samples_per_reference, neighbours, width, height, images,
+                         init_config.fill_holes, alpha, gates)
 
 
 def init_estimate(scene, init_config, all_images: bool = False) -> MemoryEstimate:
-    """Peak of edgs.init.initialize(scene, init_config) (an InitConfig) on the CPU. The init caches the
-    images of its references and their neighbours; all_images: every training image is cached already
-    (the trainer's case)."""
+    """init_config_estimate for a loaded scene (its largest training view, its number of training views)."""
     width, height, count = _largest_view(scene)
-    refs = min(init_config.num_references, count)
-    neighbours = min(init_config.num_neighbours, max(count - 1, 1))
-    images = count if all_images else images_cached_by_init(refs, neighbours, count)
-    return estimate_init(refs, init_config.samples_per_reference, neighbours, width, height, images,
-                         init_config.fill_holes, _has_alpha(scene))
+    return init_config_estimate(init_config, width, height, count, _has_alpha(scene), all_images)
 
 
 def check_init_memory(scene, init_config) -> None:

@@ -43,17 +43,18 @@ def test_training_estimate_tracks_the_measured_peak():
 
 @pytest.mark.slow
 def test_init_estimate_tracks_the_measured_peak(tmp_path):
+    from edgs.init.config import InitConfig
     from edgs.scene.synthetic import write_scene
 
     write_scene(tmp_path / "scene", n_views=18, width=256, height=192, seed=0, formats=("colmap",), supersample=1)
     rows = [measure("init", "--scene-dir", str(tmp_path / "scene" / "colmap"), "--refs", str(refs),
                     "--samples", str(samples)) for refs, samples in [(4, 5000), (15, 20_000)]]
-    estimates = [memory.estimate_init(r["refs"], r["samples"], 2, r["width"], r["height"],
-                                      memory.images_cached_by_init(r["refs"], 2, r["train_images"])).total
-                 for r in rows]
+    configs = [InitConfig(num_references=r["refs"], samples_per_reference=r["samples"]) for r in rows]
+    estimates = [memory.init_config_estimate(c, r["width"], r["height"], r["train_images"]).total
+                 for c, r in zip(configs, rows)]
     for row, est in zip(rows, estimates):
-        assert row["cached_images"] <= memory.images_cached_by_init(row["refs"], 2, row["train_images"])
         assert row["size"] >= 0.9 * row["refs"] * row["samples"]  # the budget was met: the samples are there
+        assert row["size"] <= row["refs"] * row["samples"] * (1 + row["fill_holes"])  # holes as the estimate counts
         assert LOW <= est / row["peak_bytes"] <= HIGH, (row, est / row["peak_bytes"])
     grown, predicted = rows[1]["peak_bytes"] - rows[0]["peak_bytes"], estimates[1] - estimates[0]
     assert 0.7 <= predicted / grown <= 1.5, (predicted, grown)
@@ -106,13 +107,15 @@ def test_the_trainer_checks_before_caching_any_image(small_scene, tmp_path, monk
 
 
 def test_the_counts_the_guard_uses(small_scene):
+    from edgs.init.config import InitConfig
     from edgs.scene import load_scene
     from edgs.train.config import TrainConfig, merge
 
     scene = load_scene(small_scene)
     base = TrainConfig(scene=str(small_scene))
     n_train = len(scene.train_ids)
-    assert memory.training_gaussians(base, scene)[0] == min(180, n_train) * 20_000
+    fill = InitConfig().fill_holes  # hole samples: up to this fraction of the matched ones
+    assert memory.training_gaussians(base, scene)[0] == int(min(180, n_train) * 20_000 * (1 + fill))
     edgs = merge(base, {"init": {"edgs": {"num_references": 3, "samples_per_reference": 100, "fill_holes": 0.5}}})
     assert memory.training_gaussians(edgs, scene)[0] == 450
     assert memory.training_gaussians(merge(base, {"init": {"method": "sfm"}}), scene)[0] == len(scene.points)
