@@ -13,8 +13,10 @@ def add_parser(subparsers) -> None:
 
     info = sub.add_parser("info", help="summarise a scene folder (COLMAP, NeRF-synthetic, transforms.json, LLFF)")
     info.add_argument("path", help="scene folder")
-    info.add_argument("--format", default=None, choices=["colmap", "blender", "transforms", "llff"], help="force a format")
-    info.add_argument("--data-factor", type=int, default=1, help="image downscale factor (uses images_N if present)")
+    info.add_argument("--format", default=None, choices=["colmap", "blender", "transforms", "llff"], help="force a format (default: detect it from the folder's contents)")
+    info.add_argument("--data-factor", type=int, default=None,
+                      help="image downscale factor, using images_N/ when present (default: 1, or the largest "
+                           "images_N/ of a COLMAP / LLFF scene without images/)")
     info.add_argument("--test-every", type=int, default=8, help="hold out every N-th view when the dataset has no split")
     info.add_argument("--check", action="store_true", help="also decode every image (finds corrupt files)")
     info.add_argument("--json", action="store_true", help="print one JSON object")
@@ -22,15 +24,16 @@ def add_parser(subparsers) -> None:
 
     make = sub.add_parser("make", help="render the procedural synthetic scene with analytic ground truth")
     make.add_argument("out", help="output folder")
-    make.add_argument("--views", type=int, default=40)
-    make.add_argument("--width", type=int, default=256)
-    make.add_argument("--height", type=int, default=192)
-    make.add_argument("--seed", type=int, default=0)
+    make.add_argument("--views", type=int, default=40, help="number of cameras")
+    make.add_argument("--width", type=int, default=256, help="image width (px)")
+    make.add_argument("--height", type=int, default=192, help="image height (px)")
+    make.add_argument("--seed", type=int, default=0, help="random seed of the scene and the cameras")
     make.add_argument(
         "--formats", nargs="+", default=["colmap", "blender"],
         help="layouts to write: colmap blender transforms llff (space or comma separated)",
     )
-    make.add_argument("--distortion", default=None, help="k1,k2,p1,p2: render COLMAP/transforms images through an OPENCV camera")
+    make.add_argument("--distortion", default=None, help="k1,k2,p1,p2: render COLMAP/transforms images through an OPENCV camera "
+                                                                   "(default: none, pinhole images)")
     make.set_defaults(func=run_make)
 
 
@@ -51,7 +54,8 @@ def run_info(args: argparse.Namespace) -> int:
     print(f"scene      {summary['root']}")
     print(f"format     {summary['format']}")
     print(f"cameras    {summary['train'] + summary['test']} ({summary['train']} train, {summary['test']} test)")
-    print(f"image size {summary['width']}x{summary['height']} (first training view, data factor {args.data_factor})")
+    print(f"image size {summary['width']}x{summary['height']} (first training view, data factor {summary['data_factor']}, "
+          f"from {summary['image_folder'] or '-'}/)")
     print(f"focal      fx={summary['fx']:.3f} fy={summary['fy']:.3f}  principal point ({summary['cx']:.3f}, {summary['cy']:.3f})")
     print(f"points     {summary['points']}")
     print(f"extent     {summary['extent']:.4g} (1.1 x max train-camera distance from their mean)")
