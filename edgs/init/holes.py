@@ -68,7 +68,8 @@ def hole_candidates(camera: Camera, image: np.ndarray, covered: np.ndarray, dept
     """Samples among the reference's unmatched pixels with their candidate depths.
 
     covered (H*W,) bool matched pixels; depth (H*W,) their camera depth (ignored elsewhere);
-    foreground (H*W,) bool or None; count: samples to draw.
+    foreground (H*W,) bool pixels that may get a sample (alpha mask, not the background colour) or
+    None for all; count: samples to draw.
     """
     from scipy import ndimage
 
@@ -76,7 +77,8 @@ def hole_candidates(camera: Camera, image: np.ndarray, covered: np.ndarray, dept
     holes = ~covered if foreground is None else ~covered & foreground
     if not covered.any() or not holes.any() or count <= 0:
         empty = np.zeros((0, 3))
-        return HoleCandidates(np.zeros(0, np.int64), empty, np.zeros((0, 1)), empty, camera.center, camera.fx)
+        return HoleCandidates(np.zeros(0, np.int64), empty, np.zeros((0, 1)), empty, camera.center,
+                              0.5 * (camera.fx + camera.fy))
     pix = sample_pixels(holes.astype(np.float64), count, rng)
     _, (iy, ix) = ndimage.distance_transform_edt(~covered.reshape(h, w), return_indices=True)
     near = depth[(iy * w + ix).reshape(-1)[pix]]
