@@ -7,7 +7,8 @@ The estimates are peaks of the resident set (bytes), interpreter included, from 
 coefficients were measured on the CPU path by bench/bench_memory.py (docs/performance.md, "Memory"):
 
     training = base + per_gaussian(sh) * N + per_pixel * W * H + image_bytes * images
-    init     = base + per_sample * refs * samples + per_reference_pixel * J * W * H + image_bytes * images
+    init     = base + per_sample * refs * samples * (1 + fill_holes) + per_reference_pixel * J * W * H
+                    + image_bytes * images + hole filling (per matched sample, z-buffer per gate view)
 
 `available_memory()` is MemAvailable (psutil if installed, else /proc/meminfo), lowered to the cgroup limit
 when there is one; EDGS_MEMORY_LIMIT (e.g. "8G") replaces it, EDGS_MEMORY_CHECK=0 turns the guard off.
