@@ -173,13 +173,20 @@ def test_gate_holes_finds_the_plane_on_texture_and_follows_the_prior_on_flat_col
             assert kept.all() and np.mean(np.isclose(z, prior)) > 0.8
         else:
             assert kept.mean() > 0.9 and np.median(np.abs(z / true_z[kept] - 1)) < 0.02
-    # the same textured plane, but a matched surface at depth 3 in front of it in view 1 hides nothing
-    # at the true depth, while candidates in front of that surface are refused there
-    cams, image = _plane_world(stripes)
+    # a flat colour with the prior at depth 2: the prior wins, unless view 1 has matched surface at depth 3
+    # that those points would hide; then no kept point may lie in front of that surface in view 1
+    cams, image = _plane_world(lambda x, y: np.full(x.shape + (3,), 0.8))
+    prior = np.full(200, 2.0)
+    c = HoleCandidates(pix, rays, np.concatenate([prior[:, None], np.broadcast_to(sweep, (200, 25))], 1),
+                       np.full((200, 3), 0.8), ref.center, 60.0)
+    kept, points = gate_holes(c, [1, 2, 3], cams, image, MatchedDepth(cams, np.zeros((0, 3))), colour_tolerance=0.05)
+    assert np.mean(np.isclose(project(ref.projection, points)[1], 2.0)) > 0.8
     wall = MatchedDepth(cams, np.zeros((0, 3)))
     wall.maps[1] = np.full((48, 64), 3.0, np.float32)
-    kept2, points2 = gate_holes(c, [1, 2, 3], cams, image, wall, colour_tolerance=0.05)
-    assert kept2.sum() <= kept.sum()
+    kept, points = gate_holes(c, [1, 2, 3], cams, image, wall, colour_tolerance=0.05)
+    uv, z1 = project(cams[1].projection, points)
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < 64) & (uv[:, 1] >= 0) & (uv[:, 1] < 48) & (z1 > 0)
+    assert kept.sum() > 50 and not np.any(inside & (z1 < 3.0 * 0.95))
 
 
 def test_fill_holes_in_the_pipeline_keeps_points_near_the_true_surface(generated):
