@@ -98,22 +98,33 @@ def _wait_for_still_frame(viewer, client_id, position=None, after=0.0, timeout=6
     raise AssertionError(f"no still frame for a camera at {position}: {viewer.renderer.frames.get(client_id)}")
 
 
-def _compare_with_render(browser, frame, params, background, timeout=30.0):
-    """Screenshot vs render_image of the frame's camera over the screen's centre (away from viser's panels):
-    (mean |difference|, the render's and the screenshot's median colour of the ball), once they agree."""
+def _compare_with_render(browser, viewer, client_id, params, background, timeout=30.0):
+    """Screenshot vs render_image of the latest still frame's camera over the screen's centre (away from
+    viser's panels): (the frame, mean |difference|, the render's and the screenshot's median colour of the
+    ball), once they agree. The browser echoes each pose back, which may bring a reduced (blurred) moving
+    frame and then a new still one, so both the pixels and the ball's colour must agree before we stop."""
     from edgs.train.rendering import render_image
 
-    expected = render_image(params, frame.camera, 1, background).numpy()
-    h, w = expected.shape[:2]
-    rows, cols = slice(int(0.3 * h), int(0.9 * h)), slice(int(0.3 * w), int(0.7 * w))
-    ball = np.abs(expected[rows, cols] - np.asarray(background)).sum(-1) > 0.3
     deadline = time.monotonic() + timeout
+    rendered_for = None
     while True:
-        shot = browser.screenshot().astype(np.float64) / 255.0
-        assert shot.shape[:2] == (h, w), (shot.shape, (h, w))  # the frame has the canvas' size
-        diff = float(np.abs(shot[rows, cols] - expected[rows, cols]).mean())
-        if diff < 0.02 or time.monotonic() > deadline:
-            return diff, np.median(expected[rows, cols][ball], 0), np.median(shot[rows, cols][ball], 0)
+        frame = viewer.renderer.frames.get(client_id)
+        if frame is not None and not frame.moving:
+            if frame is not rendered_for:
+                expected = render_image(params, frame.camera, 1, background).numpy()
+                h, w = expected.shape[:2]
+                rows, cols = slice(int(0.3 * h), int(0.9 * h)), slice(int(0.3 * w), int(0.7 * w))
+                ball = np.abs(expected[rows, cols] - np.asarray(background)).sum(-1) > 0.3
+                rendered_for = frame
+            shot = browser.screenshot().astype(np.float64) / 255.0
+            assert shot.shape[:2] == (h, w), (shot.shape, (h, w))  # the frame has the canvas' size
+            diff = float(np.abs(shot[rows, cols] - expected[rows, cols]).mean())
+            rendered, shown = np.median(expected[rows, cols][ball], 0), np.median(shot[rows, cols][ball], 0)
+            agree = diff < 0.02 and np.abs(shown - rendered).max() < 0.03
+            if agree or time.monotonic() > deadline:
+                return frame, diff, rendered, shown
+        elif time.monotonic() > deadline:
+            raise AssertionError(f"no still frame within {timeout} s: {frame}")
         time.sleep(0.5)
 
 
@@ -137,9 +148,10 @@ def test_browser_shows_the_view_dependent_colour_of_the_server_render(chromium):
         for name, x in (("+x", 3.0), ("-x", -3.0)):
             client.camera.position = (x, 0.0, 0.0)
             client.camera.look_at = (0.0, 0.0, 0.0)
-            frame = _wait_for_still_frame(viewer, client.client_id, (x, 0.0, 0.0))
+            _wait_for_still_frame(viewer, client.client_id, (x, 0.0, 0.0))
+            frame, diff, rendered, shown = _compare_with_render(browser, viewer, client.client_id, params, background)
             assert (frame.camera.width, frame.camera.height) == (client.camera.image_width, client.camera.image_height)
-            diff, rendered, shown = _compare_with_render(browser, frame, params, background)
+            np.testing.assert_allclose(frame.camera.center, (x, 0.0, 0.0), atol=1e-4)
             assert diff < 0.02, (name, diff)  # the browser shows our render, pixel for pixel (JPEG aside)
             np.testing.assert_allclose(shown, rendered, atol=0.03)
             colours[name] = shown
