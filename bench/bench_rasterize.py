@@ -7,6 +7,12 @@ the same run, D-SSIM forward+backward at 512x384, and a full training step
 
     OMP_WAIT_POLICY=PASSIVE .venv/bin/python bench/bench_rasterize.py [--repeats 7] [--quick] [--threads 1]
     OMP_WAIT_POLICY=PASSIVE .venv/bin/python bench/bench_rasterize.py --stages --threads 1
+    OMP_WAIT_POLICY=PASSIVE .venv/bin/python bench/bench_rasterize.py --baseline REV [--quick]
+
+--baseline REV builds the kernels (edgs/render/csrc) of git revision REV beside the current ones and
+times both in this process, alternating run by run, so that a speedup is a ratio measured side by side
+(machine speed drifts ~2x between sessions). Both are driven by the current Python bindings, so REV's
+kernels must have the same C interface (checked; the bench refuses otherwise).
 """
 from __future__ import annotations
 
@@ -74,7 +80,68 @@ def median_ms(fn, repeats: int) -> float:
     return 1e3 * statistics.median(times)
 
 
-def bench_size(n, width, height, repeats, backend="cpu"):
+def baseline_library(revision: str) -> str:
+    """Path of the kernel library built from `revision`'s edgs/render/csrc (git show into a temp folder)."""
+    import subprocess
+    import tempfile
+    from pathlib import Path
+
+    from edgs.render import _build
+
+    repo = Path(__file__).resolve().parents[1]
+    folder = Path(tempfile.mkdtemp(prefix="edgs-baseline-"))
+    for name in _build.SOURCES:
+        proc = subprocess.run(["git", "-C", str(repo), "show", f"{revision}:edgs/render/csrc/{name}"],
+                              capture_output=True)
+        if proc.returncode != 0:
+            raise SystemExit(f"--baseline {revision}: cannot read edgs/render/csrc/{name} there "
+                             f"({proc.stderr.decode().strip()})")
+        (folder / name).write_bytes(proc.stdout)
+    if _build.abi_signature(folder) != _build.abi_signature():
+        raise SystemExit(f"--baseline {revision}: its kernels' C interface differs from the current one, so the "
+                         "current bindings cannot drive them; build that revision in its own checkout instead")
+    return str(_build.build_library(folder))
+
+
+def ab_median_ms(fn, repeats: int, library: str) -> tuple[float, float]:
+    """(current, baseline) median wall ms of fn, alternating current / baseline kernels run by run."""
+    from edgs.render import cpu
+
+    with cpu.use_library(library):
+        fn()  # warm-up of the baseline
+    fn()
+    current, baseline = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        current.append(time.perf_counter() - t0)
+        with cpu.use_library(library):
+            t0 = time.perf_counter()
+            fn()
+            baseline.append(time.perf_counter() - t0)
+    return 1e3 * statistics.median(current), 1e3 * statistics.median(baseline)
+
+
+def run_ab(revision: str, repeats: int, quick: bool) -> None:
+    """The forward, forward+backward, D-SSIM and training-step cases, current vs `revision`."""
+    library = baseline_library(revision)
+    print(f"baseline: kernels of {revision} ({library})")
+    print(f"| case | current ms | {revision} ms | speedup ({revision} / current) |")
+    print("|---|---|---|---|")
+    sizes = [(20_000, 256, 256), (100_000, 512, 384)] + ([] if quick else [(500_000, 1024, 768)])
+    cases = []
+    for n, w, h in sizes:
+        fwd, fwd_bwd = size_cases(n, w, h)
+        cases += [(f"forward {n} at {w}x{h}", fwd), (f"forward+backward {n} at {w}x{h}", fwd_bwd)]
+    cases += [("D-SSIM forward+backward 512x384x3", ssim_case()),
+              ("training step 100k at 512x384", train_step_case(100_000, 512, 384))]
+    for name, fn in cases:
+        now, base = ab_median_ms(fn, repeats, library)
+        print(f"| {name} | {now:.1f} | {base:.1f} | {base / now:.2f}x |", flush=True)
+
+
+def size_cases(n, width, height, backend="cpu"):
+    """(forward, forward+backward) closures on a random scene of n Gaussians at width x height."""
     params, viewmats, Ks = random_scene(n, width, height)
 
     def fwd():
@@ -86,6 +153,11 @@ def bench_size(n, width, height, repeats, backend="cpu"):
         info["means2d"].retain_grad()
         (colors.sum() + alphas.sum()).backward()
 
+    return fwd, fwd_bwd
+
+
+def bench_size(n, width, height, repeats, backend="cpu"):
+    fwd, fwd_bwd = size_cases(n, width, height, backend)
     f = median_ms(fwd, repeats)
     fb = median_ms(fwd_bwd, repeats)
     return f, fb
@@ -112,6 +184,10 @@ def intersections(n, width, height):
 
 
 def bench_ssim(repeats):
+    return median_ms(ssim_case(), repeats)
+
+
+def ssim_case():
     g = torch.Generator().manual_seed(1)
     target = torch.rand(1, 3, 384, 512, generator=g)
     img = torch.rand(1, 3, 384, 512, generator=g).requires_grad_(True)
@@ -120,10 +196,14 @@ def bench_ssim(repeats):
         img.grad = None
         (1.0 - fused_ssim(img, target)).backward()
 
-    return median_ms(step, repeats)
+    return step
 
 
 def bench_train_step(n, width, height, repeats):
+    return median_ms(train_step_case(n, width, height), repeats)
+
+
+def train_step_case(n, width, height):
     params, viewmats, Ks = random_scene(n, width, height)
     target = torch.rand(height, width, 3, generator=torch.Generator().manual_seed(2))
     opt = torch.optim.Adam(list(params.values()), lr=1e-3, fused=True)  # fused CPU Adam: ~8 ms vs ~37 ms here
@@ -138,7 +218,7 @@ def bench_train_step(n, width, height, repeats):
         (0.8 * l1 + 0.2 * d).backward()
         opt.step()
 
-    return median_ms(step, repeats)
+    return step
 
 
 def bench_stages(n, width, height, repeats):
@@ -179,11 +259,15 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="skip the 500k size and the reference")
     ap.add_argument("--threads", type=int, default=0, help="torch/kernel threads (0 = torch default)")
     ap.add_argument("--stages", action="store_true", help="only the per-stage CPU times at 100k, 512x384")
+    ap.add_argument("--baseline", metavar="REV", help="time the kernels of git revision REV beside the current ones")
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, "
           f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY')}, load avg {os.getloadavg()}")
+    if args.baseline:
+        run_ab(args.baseline, args.repeats, args.quick)
+        return
     if args.stages:
         for name, ms in bench_stages(100_000, 512, 384, args.repeats).items():
             print(f"{name:40s} {ms:7.1f} CPU ms")

@@ -13,6 +13,7 @@ import ctypes
 import hashlib
 import os
 import platform
+import re
 import shutil
 import subprocess
 import tempfile
@@ -48,9 +49,15 @@ def _compiler() -> str | None:
     return shutil.which(cxx)
 
 
-def build_key(compiler: str) -> str:
+def source_dir() -> Path:
+    """The package's kernel sources (edgs/render/csrc)."""
+    return Path(__file__).with_name("csrc")
+
+
+def build_key(compiler: str, src_dir: Path | None = None) -> str:
+    """Hash of the sources in `src_dir` (default: the package's), the flags, the compiler and the CPU."""
     h = hashlib.sha256()
-    src_dir = Path(__file__).with_name("csrc")
+    src_dir = source_dir() if src_dir is None else Path(src_dir)
     for name in SOURCES:
         h.update(name.encode())
         h.update((src_dir / name).read_bytes())
@@ -64,20 +71,45 @@ def build_key(compiler: str) -> str:
     return h.hexdigest()[:20]
 
 
-def _build(compiler: str, target: Path) -> None:
-    src_dir = Path(__file__).with_name("csrc")
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=LIB_NAME + ".", suffix=".tmp", dir=target.parent)
-    os.close(fd)
-    cmd = [compiler, *FLAGS, "-o", tmp, str(src_dir / "raster.cpp"), str(src_dir / "ssim.cpp")]
-    try:
+def _build(compiler: str, target: Path, src_dir: Path) -> None:
+    from edgs.io.files import atomic_path
+
+    with atomic_path(target) as tmp:
+        cmd = [compiler, *FLAGS, "-o", str(tmp), str(src_dir / "raster.cpp"), str(src_dir / "ssim.cpp")]
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
         if proc.returncode != 0:
             raise RuntimeError(f"compiling the CPU kernels failed ({' '.join(cmd)}):\n{proc.stderr[-4000:]}")
-        os.replace(tmp, target)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+
+
+def build_library(src_dir: Path, compiler: str | None = None) -> Path:
+    """The shared library built from the kernel sources in `src_dir` (cached by build_key).
+
+    Any folder holding SOURCES works: the package's own, or an earlier revision's for A/B benchmarks."""
+    compiler = compiler or _compiler()
+    if compiler is None:
+        raise RuntimeError("no C++ compiler found (install g++ or set $CXX)")
+    key = build_key(compiler, src_dir)
+    target = cache_dir() / key / LIB_NAME
+    if not target.exists():
+        try:
+            _build(compiler, target, Path(src_dir))
+        except OSError:  # cache not writable: build under the temporary directory instead
+            target = Path(tempfile.gettempdir()) / f"edgs-kernels-{os.getuid()}" / key / LIB_NAME
+            if not target.exists():
+                _build(compiler, target, Path(src_dir))
+    return target
+
+
+def abi_signature(src_dir: Path | None = None) -> str:
+    """The kernels' C interface (every `extern "C"` declaration, whitespace normalised): two source
+    trees with the same signature can be driven by the same Python bindings."""
+    src_dir = source_dir() if src_dir is None else Path(src_dir)
+    decls = []
+    for name in SOURCES:
+        text = (src_dir / name).read_text()
+        for match in re.finditer(r'extern "C"([^{;]*)', text):
+            decls.append(" ".join(match.group(1).replace("\\", " ").split()))
+    return "\n".join(decls)
 
 
 def load() -> ctypes.CDLL | None:
@@ -89,19 +121,7 @@ def load() -> ctypes.CDLL | None:
 
         if os.environ.get("EDGS_DISABLE_KERNELS"):
             raise RuntimeError("disabled by EDGS_DISABLE_KERNELS")
-        compiler = _compiler()
-        if compiler is None:
-            raise RuntimeError("no C++ compiler found (install g++ or set $CXX)")
-        key = build_key(compiler)
-        target = cache_dir() / key / LIB_NAME
-        if not target.exists():
-            try:
-                _build(compiler, target)
-            except OSError:  # cache not writable: build under the temporary directory instead
-                target = Path(tempfile.gettempdir()) / f"edgs-kernels-{os.getuid()}" / key / LIB_NAME
-                if not target.exists():
-                    _build(compiler, target)
-        _state["lib"] = ctypes.CDLL(str(target))
+        _state["lib"] = ctypes.CDLL(str(build_library(source_dir())))
     except Exception as exc:  # noqa: BLE001 - any failure means "use the fallback"
         _state["error"] = f"{type(exc).__name__}: {exc}"
     return _state["lib"]

@@ -14,6 +14,7 @@ float32 and float64 are supported; memory is O(N C + intersections + pixels).
 """
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import os
 
@@ -41,33 +42,46 @@ def unavailable_reason() -> str:
 def _lib():
     lib = _build.load()
     if lib is not None and not _fns:
-        for suffix, real in (("f32", ctypes.c_float), ("f64", ctypes.c_double)):
-            proj_common = [_I, _I, _P, _P, _P, _P, _P, _I, _I, _L, _P, _P, _I, _I, real, real, real, real, _I, _I]
-            f = _fns[("project_fwd", suffix)] = lib[f"edgs_project_fwd_{suffix}"]
-            f.argtypes = proj_common + [_P] * 6
-            f.restype = None
-            f = _fns[("project_bwd", suffix)] = lib[f"edgs_project_bwd_{suffix}"]
-            f.argtypes = proj_common + [_P] * 11
-            f.restype = None
-            f = _fns[("bin_count", suffix)] = lib[f"edgs_bin_count_{suffix}"]
-            f.argtypes = [_L, _L, _P, _P, _P, _P, _P, _P, _I, _I, _I, _I, _P, _P, _P]
-            f.restype = _L
-            f = _fns[("bin_fill", suffix)] = lib[f"edgs_bin_fill_{suffix}"]
-            f.argtypes = [_L, _L, _P, _P, _P, _P, _P, _I, _I, _I, _I, _P, _P, _P, _P, _P]
-            f.restype = None
-            f = _fns[("raster_fwd", suffix)] = lib[f"edgs_raster_fwd_{suffix}"]
-            f.argtypes = [_I, _I, _I, _I] + [_P] * 8 + [_I] + [_P] * 4
-            f.restype = None
-            f = _fns[("raster_bwd", suffix)] = lib[f"edgs_raster_bwd_{suffix}"]
-            f.argtypes = [_I, _I, _I, _I] + [_P] * 8 + [_I, _L] + [_P] * 4 + [_I] + [_P] * 6
-            f.restype = None
-            f = _fns[("ssim_fwd", suffix)] = lib[f"edgs_ssim_fwd_{suffix}"]
-            f.argtypes = [_I, _I, _I, _P, _P, _P, _P, _I]
-            f.restype = ctypes.c_double
-            f = _fns[("ssim_bwd", suffix)] = lib[f"edgs_ssim_bwd_{suffix}"]
-            f.argtypes = [_I, _I, _I, _P, _P, _P, real, _P, _P, _I]
-            f.restype = None
+        _fns.update(bind(lib))
     return lib
+
+
+def bind(lib: ctypes.CDLL) -> dict:
+    """{(kernel name, "f32" | "f64"): ctypes function with its argument types} of a kernel library."""
+    fns = {}
+    for suffix, real in (("f32", ctypes.c_float), ("f64", ctypes.c_double)):
+        proj_common = [_I, _I, _P, _P, _P, _P, _P, _I, _I, _L, _P, _P, _I, _I, real, real, real, real, _I, _I]
+        signatures = {
+            "project_fwd": (proj_common + [_P] * 6, None),
+            "project_bwd": (proj_common + [_P] * 11, None),
+            "bin_count": ([_L, _L, _P, _P, _P, _P, _P, _P, _I, _I, _I, _I, _P, _P, _P], _L),
+            "bin_fill": ([_L, _L, _P, _P, _P, _P, _P, _I, _I, _I, _I, _P, _P, _P, _P, _P], None),
+            "raster_fwd": ([_I, _I, _I, _I] + [_P] * 8 + [_I] + [_P] * 4, None),
+            "raster_bwd": ([_I, _I, _I, _I] + [_P] * 8 + [_I, _L] + [_P] * 4 + [_I] + [_P] * 6, None),
+            "ssim_fwd": ([_I, _I, _I, _P, _P, _P, _P, _I], ctypes.c_double),
+            "ssim_bwd": ([_I, _I, _I, _P, _P, _P, real, _P, _P, _I], None),
+        }
+        for name, (argtypes, restype) in signatures.items():
+            f = lib[f"edgs_{name}_{suffix}"]
+            f.argtypes, f.restype = argtypes, restype
+            fns[(name, suffix)] = f
+    return fns
+
+
+@contextlib.contextmanager
+def use_library(path):
+    """Run the block on the kernels of another compiled library (built by _build.build_library from
+    sources with the same C interface: _build.abi_signature), e.g. an earlier revision's for an A/B
+    benchmark in one process; the package's own kernels come back afterwards."""
+    _lib()
+    saved = dict(_fns)
+    _fns.clear()
+    _fns.update(bind(ctypes.CDLL(str(path))))
+    try:
+        yield
+    finally:
+        _fns.clear()
+        _fns.update(saved)
 
 
 def kernel(name: str, dtype: torch.dtype):
