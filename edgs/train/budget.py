@@ -1,0 +1,122 @@
+"""Runs that fit the time a user gives them: `--time-budget 10m`.
+
+The trainer measures what it can (the initialisation's wall time, a few probe steps, the render and
+metrics of one test view) and this module turns those measurements into a step count; during training
+a guard cuts the run short if the measured pace would overrun the budget (the step time grows with
+the SH degree and, under 3DGS / MCMC, with the number of Gaussians).
+"""
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import asdict, dataclass
+
+_UNITS = {"s": 1.0, "m": 60.0, "h": 3600.0}
+LONG_RUN_SECONDS = 3600.0  # without a budget, a CPU run longer than this says so at the start
+
+
+def parse_duration(text: str | float | int) -> float:
+    """Seconds in '10m', '90s', '1h30m', '1.5h' or a bare number of seconds; ValueError otherwise."""
+    if isinstance(text, (int, float)):
+        seconds = float(text)
+    else:
+        spec = str(text).strip().lower().replace(" ", "")
+        if re.fullmatch(r"\d+(\.\d+)?", spec):
+            seconds = float(spec)
+        else:
+            parts = re.findall(r"(\d+(?:\.\d+)?)([hms])", spec)
+            if not parts or "".join(n + u for n, u in parts) != spec:
+                raise ValueError(f"not a duration: {text!r} (examples: 10m, 90s, 1h30m)")
+            seconds = sum(float(n) * _UNITS[u] for n, u in parts)
+    if not math.isfinite(seconds) or seconds <= 0:
+        raise ValueError(f"a time budget must be positive, got {text!r}")
+    return seconds
+
+
+def format_duration(seconds: float) -> str:
+    """'2 h 05 min', '7 min 30 s', '42 s'."""
+    seconds = max(0.0, float(seconds))
+    if seconds >= 3600:
+        return f"{int(seconds // 3600)} h {int(seconds % 3600 // 60):02d} min"
+    if seconds >= 60:
+        return f"{int(seconds // 60)} min {int(seconds % 60):02d} s"
+    return f"{seconds:.0f} s"
+
+
+@dataclass
+class BudgetPlan:
+    """What a time budget chose, as recorded in metrics.json (seconds are wall-clock)."""
+
+    budget_seconds: float
+    spent_before_training: float   # loading + initialisation, measured
+    step_seconds: float            # median of the probe steps, measured
+    growth: float                  # expected mean step time over the run / probe step time
+    evaluation_seconds: float      # estimated from one test view
+    steps: int                     # chosen
+    requested_steps: int           # what --steps (or the default) asked for
+    limited_by: str                # "budget" or "steps"
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    def describe(self) -> str:
+        return (f"time budget {format_duration(self.budget_seconds)}: {self.steps} steps at ~"
+                f"{1e3 * self.step_seconds * self.growth:.0f} ms (init took "
+                f"{format_duration(self.spent_before_training)}, evaluation ~"
+                f"{format_duration(self.evaluation_seconds)})")
+
+
+def plan_steps(budget_seconds: float, spent_seconds: float, step_seconds: float, evaluation_seconds: float,
+               requested_steps: int, growth: float = 1.0, min_steps: int = 100, margin: float = 0.05) -> BudgetPlan:
+    """The number of steps that ends init + training + evaluation within the budget.
+
+    `growth` scales the probe's step time to the run's mean (e.g. SH degree 0 -> 3, densification);
+    `margin` is the share of the budget kept in reserve. The result never exceeds `requested_steps`
+    and is at least `min_steps` (a budget too small for even that still runs them: the plan says so)."""
+    mean_step = max(step_seconds * growth, 1e-6)
+    left = budget_seconds * (1.0 - margin) - spent_seconds - evaluation_seconds
+    fit = int(left // mean_step) if left > 0 else 0
+    steps = max(min(fit, requested_steps), min(min_steps, requested_steps))
+    return BudgetPlan(budget_seconds, spent_seconds, step_seconds, growth, evaluation_seconds, steps,
+                      requested_steps, "budget" if fit < requested_steps else "steps")
+
+
+def step_growth(strategy: str) -> float:
+    """Expected mean step time over a run / the time of its first steps.
+
+    From the 2000-step bench runs (runs of `edgs bench main`, docs/performance.md): EDGS without
+    densification 1.04 / 1.02 / 0.90 on fern / dtu_scan24 / lego (the SH degree rises, pruning removes
+    little); 3DGS from SfM points 1.6 / 2.1 (the Gaussians grow 6x / 12x); MCMC grows to its cap alike.
+    A growth guessed too low is caught by BudgetGuard, one too high only leaves time unused."""
+    return 2.0 if strategy in ("3dgs", "mcmc") else 1.05
+
+
+class BudgetGuard:
+    """Stops a run before its next step would cross the deadline.
+
+    deadline_seconds: training time by which the last step must end (the budget less what was spent
+    before training and the evaluation's estimate); check(steps_done, seconds) after each step is True
+    when one more step at the recent pace (the mean of the last `window` steps) would not fit."""
+
+    def __init__(self, deadline_seconds: float, window: int = 20):
+        self.deadline = float(deadline_seconds)
+        self.window = int(window)
+        self._marks: list[tuple[int, float]] = []
+
+    def check(self, steps_done: int, seconds: float) -> bool:
+        self._marks = (self._marks + [(steps_done, seconds)])[-(self.window + 1):]
+        if len(self._marks) < 2:
+            return seconds >= self.deadline
+        (s0, t0), (s1, t1) = self._marks[0], self._marks[-1]
+        pace = (t1 - t0) / max(s1 - s0, 1)
+        return seconds + pace > self.deadline
+
+
+def long_run_warning(steps: int, step_seconds: float, spent_seconds: float, device: str) -> str | None:
+    """Without a budget: a message when a CPU run would take longer than LONG_RUN_SECONDS, else None."""
+    total = spent_seconds + steps * step_seconds
+    if device != "cpu" or total <= LONG_RUN_SECONDS:
+        return None
+    return (f"this run would take about {format_duration(total)} on this machine ({steps} steps at "
+            f"~{1e3 * step_seconds:.0f} ms); shorten it with --time-budget 10m, --steps N or a larger "
+            f"--data-factor (a lower resolution)")
