@@ -144,7 +144,8 @@ def test_sfm_on_a_video_skips_blurred_frames(tmp_path):
     writer.close()
 
     out = tmp_path / "scene"
-    report = sfm_from_video(video, out, SfmConfig(num_threads=2, matcher="sequential", sequential_overlap=5), k)
+    report = sfm_from_video(video, out, SfmConfig(num_threads=2, matcher="sequential", sequential_overlap=5), k,
+                            spread="time")
     info = json.loads((out / "video_frames.json").read_text())
     assert info["num_frames"] == n_frames and info["selected"] == k
     assert len(info["indices"]) == k and not (set(info["indices"]) & blurred), info["indices"]

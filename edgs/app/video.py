@@ -1,5 +1,7 @@
-"""Frames for SfM from a video: the sharpest frame (variance of the Laplacian) of each of
-K equal segments, decoded with imageio-ffmpeg."""
+"""Frames for SfM from a video, decoded with imageio-ffmpeg: the sharpest frame (variance of the
+Laplacian) of each of K segments, the segments being equal stretches of the camera's image motion
+(optical flow between consecutive thumbnails, so a pause or a slow stretch does not get as many frames as
+a walk; `spread="motion"`, the default) or equal stretches of time (`spread="time"`)."""
 from __future__ import annotations
 
 import tempfile
@@ -53,71 +55,125 @@ def segment_of_frames(total: int, k: int) -> np.ndarray:
     return (np.arange(total) * k) // total
 
 
-def extract_video_frames(video: str | Path, out_dir: str | Path, num_frames: int = 60) -> dict:
-    """Split the video into `num_frames` equal segments and save the sharpest frame of each.
+THUMB_SIDE = 160  # long side of the thumbnails that measure image motion, pixels
 
-    Frames are saved as out_dir/frame_XXXXX.png (XXXXX = index in the video, so names sort
-    in time order). Returns {"num_frames": frames in the video, "selected": count,
-    "indices": chosen frame indices, "scores": sharpness of every frame}.
-    """
+
+def thumbnail(image: np.ndarray, side: int = THUMB_SIDE) -> np.ndarray:
+    """Grey uint8 image with long side `side` (area-downscaled)."""
+    import cv2
+
+    grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) if image.ndim == 3 else image
+    scale = side / max(grey.shape[:2])
+    return cv2.resize(grey, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA) if scale < 1 else grey
+
+
+def image_motion(previous: np.ndarray, current: np.ndarray) -> float:
+    """Median optical-flow magnitude between two thumbnails, as a fraction of their long side."""
+    import cv2
+
+    flow = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST).calc(previous, current, None)
+    return float(np.median(np.linalg.norm(flow, axis=2))) / max(previous.shape)
+
+
+def motion_segments(motion: np.ndarray, k: int, min_total: float = 0.05) -> np.ndarray:
+    """Segment index of each frame for k segments of equal cumulative image motion.
+
+    motion[i]: image motion from frame i-1 to frame i (motion[0] = 0). A video that hardly moves
+    (total < min_total image widths) falls back to equal time segments. Segments a fast move jumps over
+    stay empty (fewer frames are picked)."""
+    total = len(motion)
+    cumulative = np.cumsum(motion)
+    if cumulative[-1] < min_total:
+        return segment_of_frames(total, k)
+    return np.minimum((cumulative / cumulative[-1] * k).astype(np.int64), k - 1)
+
+
+def _decode(video: Path, total: int, desc: str):
+    """Frames (H, W, 3) uint8 of the video in order (a truncated stream stops early)."""
     import imageio.v2 as imageio
     from tqdm import tqdm
+
+    try:
+        reader = imageio.get_reader(str(video), format="FFMPEG")
+    except Exception as exc:
+        raise SceneError(f"{video}: cannot decode this video ({_first_line(exc)})") from exc
+    decoded = 0
+    try:
+        for frame in tqdm(reader, total=total, desc=desc, unit="frame", leave=False):
+            if decoded >= total:
+                break
+            decoded += 1
+            yield np.asarray(frame)[..., :3]
+    except Exception as exc:  # a truncated stream: keep what decoded
+        if decoded == 0:
+            raise SceneError(f"{video}: cannot decode this video ({_first_line(exc)})") from exc
+    finally:
+        reader.close()
+
+
+def score_frames(video: Path, total: int) -> tuple[np.ndarray, np.ndarray]:
+    """(sharpness, image motion from the previous frame) of every decodable frame."""
+    scores, motion, previous = [], [], None
+    for frame in _decode(video, total, "video frames (scoring)"):
+        scores.append(sharpness(frame))
+        small = thumbnail(frame)
+        motion.append(0.0 if previous is None or previous.shape != small.shape else image_motion(previous, small))
+        previous = small
+    if not scores:
+        raise SceneError(f"{video}: the video has no decodable frames")
+    return np.asarray(scores), np.asarray(motion)
+
+
+def pick_frames(scores: np.ndarray, segments: np.ndarray) -> list[int]:
+    """The sharpest frame of each non-empty segment, in time order."""
+    chosen = []
+    for segment in np.unique(segments):
+        members = np.flatnonzero(segments == segment)
+        chosen.append(int(members[np.argmax(scores[members])]))
+    return sorted(chosen)
+
+
+def extract_video_frames(video: str | Path, out_dir: str | Path, num_frames: int = 60,
+                         spread: str = "motion") -> dict:
+    """Save the sharpest frame of each of `num_frames` segments of the video (see the module).
+
+    Frames are saved as out_dir/frame_XXXXX.png (XXXXX = index in the video, so names sort in time
+    order). Returns {"num_frames": frames in the video, "selected": count, "indices": chosen frame
+    indices, "scores": sharpness of every frame, "motion": image motion of every frame (fraction of the
+    long side), "spread": the segmentation used}.
+    """
+    import imageio.v2 as imageio
 
     video, out_dir = Path(video), Path(out_dir)
     if not video.is_file():
         raise SceneError(f"{video}: no such video file")
     if num_frames < 1:
         raise SceneError(f"--frames must be at least 1 (got {num_frames})")
-    total = count_video_frames(video)
+    if spread not in ("motion", "time"):
+        raise SceneError(f"frame spread must be 'motion' or 'time', got {spread!r}")
+    scores, motion = score_frames(video, count_video_frames(video))
+    total = len(scores)
     k = min(int(num_frames), total)
-    segment_of = segment_of_frames(total, k)
+    segments = motion_segments(motion, k) if spread == "motion" else segment_of_frames(total, k)
+    chosen = pick_frames(scores, segments)
+    wanted = set(chosen)
     out_dir.mkdir(parents=True, exist_ok=True)
-    # frames arrive in order, so only the current segment's best frame is held in memory
-    chosen: list[int] = []
-    scores: list[float] = []
-    best = {"segment": -1, "score": -1.0, "frame": None, "index": -1}
-
-    def flush() -> None:
-        if best["frame"] is not None:
-            imageio.imwrite(out_dir / f"frame_{best['index']:05d}.png", best["frame"])
-            chosen.append(int(best["index"]))
-
-    try:
-        reader = imageio.get_reader(str(video), format="FFMPEG")
-    except Exception as exc:
-        raise SceneError(f"{video}: cannot decode this video ({_first_line(exc)})") from exc
-    try:
-        for i, frame in enumerate(tqdm(reader, total=total, desc="video frames", unit="frame", leave=False)):
-            if i >= total:
-                break
-            frame = np.asarray(frame)[..., :3]
-            score = sharpness(frame)
-            scores.append(score)
-            segment = int(segment_of[i])
-            if segment != best["segment"]:
-                flush()
-                best.update(segment=segment, score=-1.0, frame=None, index=-1)
-            if score > best["score"]:
-                best.update(score=score, frame=frame.copy(), index=i)
-    except Exception as exc:  # a truncated stream: keep what decoded
-        if not scores:
-            raise SceneError(f"{video}: cannot decode this video ({_first_line(exc)})") from exc
-    finally:
-        reader.close()
-    flush()
-    if not scores:
-        raise SceneError(f"{video}: the video has no decodable frames")
-    return {"num_frames": len(scores), "selected": len(chosen), "indices": chosen, "scores": scores}
+    for i, frame in enumerate(_decode(video, total, "video frames (saving)")):
+        if i in wanted:
+            imageio.imwrite(out_dir / f"frame_{i:05d}.png", frame)
+    return {"num_frames": total, "selected": len(chosen), "indices": chosen, "scores": scores.tolist(),
+            "motion": motion.tolist(), "spread": spread}
 
 
-def sfm_from_video(video: str | Path, out_dir: str | Path, config=None, num_frames: int = 60):
-    """Pick sharp frames from the video, then SfM on them (sequential matching when many)."""
+def sfm_from_video(video: str | Path, out_dir: str | Path, config=None, num_frames: int = 60,
+                   spread: str = "motion"):
+    """Pick sharp frames spread along the video, then SfM on them (sequential matching when many)."""
     from edgs.scene.sfm import _temp_parent, run_sfm
 
     video = Path(video)
     with tempfile.TemporaryDirectory(prefix="edgs_frames_", dir=_temp_parent(out_dir)) as tmp:
         print(f"[sfm] picking up to {num_frames} sharp frames from {video.name}", flush=True)
-        info = extract_video_frames(video, tmp, num_frames)
+        info = extract_video_frames(video, tmp, num_frames, spread)
         return run_sfm(tmp, out_dir, config, ordered=True, mode="video", source=video, video_info=info)
 
 
