@@ -1,5 +1,8 @@
 """Real spherical harmonics (3DGS / gsplat basis and constants) and the per-point SH fit.
 
+SH_C0 (the DC constant) lives with the Gaussians (edgs/gaussians.py); the constants of the higher bands
+live here, next to the only basis that uses them.
+
 Convention (the trainer's): colour(dir) = sum_k coef_k * Y_k(dir) + 0.5, with dir the unit
 vector from the camera centre to the Gaussian, k = 0..(degree+1)^2 - 1 in the 3DGS order.
 """
@@ -8,7 +11,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-SH_C0 = 0.28209479177387814
+from edgs.gaussians import SH_C0
+
 SH_C1 = 0.4886025119029199
 SH_C2 = (1.0925484305920792, -1.0925484305920792, 0.31539156525252005, -1.0925484305920792, 0.5462742152960396)
 SH_C3 = (

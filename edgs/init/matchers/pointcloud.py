@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from edgs.errors import EdgsError
+from edgs.gaussians import sh0_to_rgb
 from edgs.scene.cameras import Camera
 
 
@@ -17,7 +18,7 @@ def load_point_cloud(path: str | Path, max_points: int | None = None, seed: int 
     """(P, 3) float64 positions and (P, 3) float32 colours in [0, 1] from a .ply.
 
     Colours are read from red/green/blue (uint8 0..255 or float 0..1) or from 3DGS
-    f_dc_* (colour = 0.5 + C0 f_dc). `max_points` keeps a random subset.
+    f_dc_* (colour = 0.5 + SH_C0 f_dc). `max_points` keeps a random subset.
     """
     from plyfile import PlyData
 
@@ -36,7 +37,7 @@ def load_point_cloud(path: str | Path, max_points: int | None = None, seed: int 
         cols = np.stack([np.asarray(vertex[k]) for k in ("red", "green", "blue")], axis=1)
         colors = cols.astype(np.float32) / (255.0 if np.issubdtype(cols.dtype, np.integer) else 1.0)
     elif {"f_dc_0", "f_dc_1", "f_dc_2"} <= names:
-        colors = 0.5 + 0.28209479177387814 * np.stack([np.asarray(vertex[f"f_dc_{i}"], np.float32) for i in range(3)], 1)
+        colors = sh0_to_rgb(np.stack([np.asarray(vertex[f"f_dc_{i}"], np.float32) for i in range(3)], 1))
     else:
         raise EdgsError(f"{path}: point cloud has no colours (red/green/blue properties)")
     keep = np.all(np.isfinite(points), axis=1)
