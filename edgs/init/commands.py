@@ -9,8 +9,6 @@ confidences and coverage of the first reference view). All writes are atomic.
 from __future__ import annotations
 
 import argparse
-import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -86,63 +84,67 @@ def config_from_args(args: argparse.Namespace):
     )
 
 
-def _write_text_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def save_match_plot(path: Path, scene, preview: dict) -> None:
-    """PNG: reference image with the sampled pixels, each neighbour, its confidence and warp."""
+    """PNG (atomic): reference image with the sampled pixels, each neighbour, its confidence and warp
+    (preview: InitResult.preview)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    ref = preview["reference"]
+    from edgs.io.files import save_figure
+
     nbs = preview["neighbours"]
-    cam = scene.cameras[ref]
     fig, axes = plt.subplots(1 + len(nbs), 3, figsize=(12, 3.2 * (1 + len(nbs))), squeeze=False)
-    axes[0, 0].imshow(scene.image(ref))
-    pix = preview["sampled_pixels"]
-    axes[0, 0].scatter(pix % cam.width + 0.5, pix // cam.width + 0.5, s=0.2, c="w", alpha=0.5)
-    axes[0, 0].set_title(f"reference {cam.name} + {len(pix)} samples")
-    best = np.max(np.stack(preview["confidences"]), axis=0)
-    axes[0, 1].imshow(best, vmin=0, vmax=1, cmap="viridis")
-    axes[0, 1].set_title("max confidence over neighbours")
-    covered = preview.get("covered")
-    if covered is None:
-        axes[0, 2].axis("off")
-    else:
-        shade = scene.image(ref)[..., :3] * 0.35
-        shade[covered.reshape(cam.height, cam.width)] = (0.2, 0.9, 0.3)
-        axes[0, 2].imshow(shade)
-        st = preview.get("stats", {})
-        axes[0, 2].set_title(f"matched (green): {100 * st.get('coverage', covered.mean()):.0f} %, epipolar "
-                             f"{st.get('epipolar_median_px', float('nan')):.2f} / {st.get('epipolar_p90_px', float('nan')):.2f} px")
+    _plot_reference_row(axes[0], scene, preview)
     for row, (j, warp, conf) in enumerate(zip(nbs, preview["warps"], preview["confidences"]), start=1):
-        nb = scene.cameras[j]
-        axes[row, 0].imshow(scene.image(j))
-        axes[row, 0].set_title(f"neighbour {nb.name}")
-        axes[row, 1].imshow(conf, vmin=0, vmax=1, cmap="viridis")
-        axes[row, 1].set_title("confidence (in reference pixels)")
-        rgb = np.zeros(warp.shape[:2] + (3,))
-        rgb[..., 0] = np.clip(warp[..., 0] / nb.width, 0, 1)
-        rgb[..., 1] = np.clip(warp[..., 1] / nb.height, 0, 1)
-        rgb[..., 2] = 0.5
-        axes[row, 2].imshow(rgb * (conf[..., None] > 0.05))
-        axes[row, 2].set_title("warp: R = x / W, G = y / H (confident)")
+        _plot_neighbour_row(axes[row], scene.cameras[j], scene.image(j), warp, conf)
     for ax in axes.ravel():
         ax.set_xticks([]), ax.set_yticks([])
     fig.tight_layout()
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=80)
-    plt.close(fig)
-    os.replace(tmp, path)
+    save_figure(fig, path, dpi=80)
+
+
+def _plot_reference_row(axes, scene, preview: dict) -> None:
+    """The reference with its samples, the best confidence over neighbours (H, W) and the matched pixels."""
+    ref = preview["reference"]
+    cam = scene.cameras[ref]
+    axes[0].imshow(scene.image(ref))
+    pix = preview["sampled_pixels"]
+    axes[0].scatter(pix % cam.width + 0.5, pix // cam.width + 0.5, s=0.2, c="w", alpha=0.5)
+    axes[0].set_title(f"reference {cam.name} + {len(pix)} samples")
+    best = np.max(np.stack(preview["confidences"]), axis=0)
+    axes[1].imshow(best, vmin=0, vmax=1, cmap="viridis")
+    axes[1].set_title("max confidence over neighbours")
+    covered = preview.get("covered")
+    if covered is None:
+        axes[2].axis("off")
+        return
+    shade = scene.image(ref)[..., :3] * 0.35
+    shade[covered.reshape(cam.height, cam.width)] = (0.2, 0.9, 0.3)
+    axes[2].imshow(shade)
+    st = preview.get("stats", {})
+    axes[2].set_title(f"matched (green): {100 * st.get('coverage', covered.mean()):.0f} %, epipolar "
+                      f"{st.get('epipolar_median_px', float('nan')):.2f} / {st.get('epipolar_p90_px', float('nan')):.2f} px")
+
+
+def _plot_neighbour_row(axes, nb, image, warp, conf) -> None:
+    """One neighbour: its image, the confidence (H, W) and the warp (H, W, 2) in reference pixels."""
+    axes[0].imshow(image)
+    axes[0].set_title(f"neighbour {nb.name}")
+    axes[1].imshow(conf, vmin=0, vmax=1, cmap="viridis")
+    axes[1].set_title("confidence (in reference pixels)")
+    rgb = np.zeros(warp.shape[:2] + (3,))
+    rgb[..., 0] = np.clip(warp[..., 0] / nb.width, 0, 1)
+    rgb[..., 1] = np.clip(warp[..., 1] / nb.height, 0, 1)
+    rgb[..., 2] = 0.5
+    axes[2].imshow(rgb * (conf[..., None] > 0.05))
+    axes[2].set_title("warp: R = x / W, G = y / H (confident)")
 
 
 def run_init(args: argparse.Namespace) -> int:
     from edgs.init.pipeline import initialize
+    from edgs.io.files import write_json
     from edgs.io.ply import write_ply
     from edgs.memory import check_init_memory
     from edgs.scene.loaders import load_scene
@@ -165,7 +167,7 @@ def run_init(args: argparse.Namespace) -> int:
                            evenly_spaced(scene.train_ids, args.quality_views), background)
     summary = {"num_gaussians": len(result.gaussians), "seconds": dict(result.seconds), "config": config.to_dict(),
                "matching": result.info.get("matching", {}), "step0_train": step0, "info": result.info}
-    _write_text_atomic(out / "init.json", json.dumps(summary, indent=2))
+    write_json(out / "init.json", summary)
     if result.preview is not None:
         save_match_plot(out / "init_matches.png", scene, result.preview)
     m = result.info.get("matching", {})
