@@ -8,7 +8,8 @@ import torch
 
 from edgs.init.config import InitConfig
 from edgs.init.matchers.pixelmap_dis import PixelmapDISMatcher
-from edgs.init.pipeline import initialize, process_reference
+from edgs.init.pipeline import initialize
+from edgs.init.reference import process_reference
 from edgs.init.triangulation import project
 from edgs.timing import StageTimer
 

@@ -8,10 +8,12 @@ import torch
 from edgs.gaussians import sh0_to_rgb
 from edgs.init.config import InitConfig
 from edgs.init.matchers.pixelmap_dis import PixelmapDISMatcher
-from edgs.init.pipeline import initialize, process_reference, sample_image
-from edgs.timing import StageTimer
+from edgs.init.pipeline import initialize
+from edgs.init.pixels import sample_image
+from edgs.init.reference import process_reference
 from edgs.init.sh_fit import eval_sh
 from edgs.init.triangulation import reprojection_error
+from edgs.timing import StageTimer
 
 
 @pytest.fixture(scope="module")
@@ -257,7 +259,7 @@ def test_sample_image_is_bilinear_for_more_points_than_cv2_remap_takes_in_one_ro
 
 
 def test_match_stats_known_answers():
-    from edgs.init.pipeline import match_stats
+    from edgs.init.reference import match_stats
 
     passes = np.array([[True, False, False, True], [True, True, False, False]])
     epipolar = np.array([[0.1, 9.0, 9.0, 0.3], [0.2, 0.5, 9.0, 9.0]])
@@ -267,3 +269,4 @@ def test_match_stats_known_answers():
     assert st["epipolar_p90_px"] == pytest.approx(np.percentile([0.1, 0.3, 0.2, 0.5], 90))
     foreground = np.array([True, True, False, False])
     assert match_stats(passes & foreground, epipolar, foreground)["coverage"] == pytest.approx(1.0)
+

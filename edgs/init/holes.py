@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from edgs.init.pixels import sample_image
+from edgs.init.pixels import mean_focal_px, sample_image
 from edgs.init.sampling import sample_pixels
 from edgs.init.triangulation import project
 from edgs.scene.cameras import Camera
@@ -78,7 +78,7 @@ def hole_candidates(camera: Camera, image: np.ndarray, covered: np.ndarray, dept
     if not covered.any() or not holes.any() or count <= 0:
         empty = np.zeros((0, 3))
         return HoleCandidates(np.zeros(0, np.int64), empty, np.zeros((0, 1)), empty, camera.center,
-                              0.5 * (camera.fx + camera.fy))
+                              mean_focal_px(camera))
     pix = sample_pixels(holes.astype(np.float64), count, rng)
     _, (iy, ix) = ndimage.distance_transform_edt(~covered.reshape(h, w), return_indices=True)
     near = depth[(iy * w + ix).reshape(-1)[pix]]
@@ -86,7 +86,7 @@ def hole_candidates(camera: Camera, image: np.ndarray, covered: np.ndarray, dept
     sweep = 1.0 / np.linspace(SWEEP_MARGIN / lo, 1.0 / (SWEEP_MARGIN * hi), SWEEP)
     depths = np.concatenate([near[:, None], np.broadcast_to(sweep, (len(pix), SWEEP))], 1)
     colours = image.reshape(-1, image.shape[-1])[pix, :3].astype(np.float64)
-    return HoleCandidates(pix, pixel_rays(camera, pix), depths, colours, camera.center, 0.5 * (camera.fx + camera.fy))
+    return HoleCandidates(pix, pixel_rays(camera, pix), depths, colours, camera.center, mean_focal_px(camera))
 
 
 class MatchedDepth:

@@ -1,4 +1,5 @@
-"""Pixel grids and colour lookups in the edgs pixel convention (index (x, y) at (x + 0.5, y + 0.5))."""
+"""Pixel grids, colour lookups and the focal length in pixels, in the edgs pixel convention (index (x, y) at
+(x + 0.5, y + 0.5))."""
 from __future__ import annotations
 
 import cv2
@@ -28,3 +29,8 @@ def pixel_centres(camera: Camera) -> np.ndarray:
     """(H*W, 2) continuous coordinates of all pixel centres, row-major."""
     gx, gy = np.meshgrid(np.arange(camera.width) + 0.5, np.arange(camera.height) + 0.5)
     return np.stack([gx.ravel(), gy.ravel()], axis=1)
+
+
+def mean_focal_px(camera: Camera) -> float:
+    """The camera's focal length in pixels, the mean of fx and fy (the focal of the scale rule)."""
+    return 0.5 * (camera.fx + camera.fy)

@@ -6,7 +6,7 @@ import numpy as np
 
 
 def matching_summary(per_reference: dict) -> dict:
-    """Totals of the per-reference stats (pipeline.match_stats): mean coverage, median over
+    """Totals of the per-reference stats (reference.match_stats): mean coverage, median over
     references of their median and 90th-percentile epipolar distances (px), and the filled
     and rejected hole samples."""
     stats = [s for s in per_reference.values() if "coverage" in s]
