@@ -5,13 +5,13 @@ import numpy as np
 import pytest
 import torch
 
-from edgs.gaussians import sh0_to_rgb
+from edgs.gaussians import rgb_to_sh0, sh0_to_rgb
 from edgs.init.config import InitConfig
 from edgs.init.matchers.pixelmap_dis import PixelmapDISMatcher
 from edgs.init.pipeline import initialize
 from edgs.init.pixels import sample_image
 from edgs.init.reference import process_reference
-from edgs.init.sh_fit import eval_sh
+from edgs.init.sh_fit import eval_sh, fit_sh
 from edgs.init.triangulation import reprojection_error
 from edgs.timing import StageTimer
 
@@ -270,3 +270,25 @@ def test_match_stats_known_answers():
     foreground = np.array([True, True, False, False])
     assert match_stats(passes & foreground, epipolar, foreground)["coverage"] == pytest.approx(1.0)
 
+
+def test_point_cloud_path_follows_sh_rest_mode(generated):
+    """sh_rest_mode="paper" (the supplement's SH rule) reaches the point-cloud path as it does the matched one."""
+    from edgs.init.pointcloud_path import cloud_observations, nearest_views, pointcloud_gaussians
+
+    scene, world = generated
+    points, colours = world.sample_surface(400, seed=2)
+    colours = colours.astype(np.float32)
+    sh = {}
+    for mode in ("residual", "paper"):
+        config = InitConfig(sh_rest_mode=mode)
+        (part,), _ = pointcloud_gaussians(scene, points, colours, config, StageTimer())
+        sh[mode] = part.sh
+    order, depth_over_focal = nearest_views(scene.train_cameras, points, 8)
+    dirs, seen_colours, used = cloud_observations(scene, points, order, depth_over_focal)
+    dc = rgb_to_sh0(colours)
+    assert used.sum(1).max() >= 2
+    np.testing.assert_array_equal(sh["paper"][:, 0], dc)
+    np.testing.assert_array_equal(sh["residual"][:, 0], dc)
+    np.testing.assert_array_equal(sh["paper"][:, 1:], fit_sh(dirs, seen_colours, used, 3)[:, 1:])
+    np.testing.assert_array_equal(sh["residual"], fit_sh(dirs, seen_colours, used, 3, dc=dc))
+    assert not np.allclose(sh["paper"][:, 1:], sh["residual"][:, 1:])

@@ -1,6 +1,6 @@
 """The point-cloud path: Gaussians from a user-supplied coloured point cloud (.ply, e.g. LiDAR) instead of
 dense matches. Each point becomes one splat with the colour of the cloud (DC), SH fitted over the training
-views that see it and the scale rule
+views that see it (the same rule as the matched path, `splats.fit_sh_coefficients`) and the scale rule
 k * depth / focal of the nearest such view.
 """
 from __future__ import annotations
@@ -11,8 +11,7 @@ from edgs.gaussians import num_sh_bases
 from edgs.init.config import InitConfig
 from edgs.init.matchers.pointcloud import load_point_cloud, visibility
 from edgs.init.pixels import mean_focal_px, sample_image
-from edgs.init.sh_fit import fit_sh
-from edgs.init.splats import ReferencePoints, dc_only, fits_sh, pixel_scale
+from edgs.init.splats import ReferencePoints, dc_only, fit_sh_coefficients, fits_sh, pixel_scale
 from edgs.scene.cameras import Camera
 from edgs.scene.scene import Scene
 from edgs.timing import StageTimer
@@ -78,8 +77,7 @@ def pointcloud_gaussians(scene: Scene, points: np.ndarray, colors: np.ndarray, c
         sh = dc_only(colors)
         if fits_sh(config):
             dirs, colours, used = cloud_observations(scene, points, order, depth_over_focal)
-            dc = sh[:, 0] if config.dc_from_reference else None
-            sh[:, :num_sh_bases(config.sh_degree)] = fit_sh(dirs, colours, used, config.sh_degree, dc=dc)
+            sh[:, :num_sh_bases(config.sh_degree)] = fit_sh_coefficients(sh[:, 0].copy(), dirs, colours, used, config)
     n = len(points)
     part = ReferencePoints(-1, points, np.arange(n), colors.astype(np.float64), sh, scales,
                            np.zeros((n, 0), bool), {"points": n, "seen": int(seen.sum())})
