@@ -57,7 +57,7 @@ def initialize(scene: Scene, config: InitConfig | None = None, progress: bool = 
     t0 = time.perf_counter()
     if config.matcher == "pointcloud":
         parts, info, preview = pointcloud_parts(scene, config, timer, progress)
-    else:  # Sec. 3.2-3.5 per reference view, plus hole filling
+    else:  # Sec. 3.2-3.5, reference view by reference view, then hole filling
         parts, info, preview = matched_gaussians(scene, config, progress, timer, background)
     with timer.stage("assemble"):
         carved = carve_visual_hull(scene, parts) if config.use_alpha_mask and config.matcher != "pointcloud" else 0
@@ -87,13 +87,17 @@ def neighbour_views(scene: Scene, references: list[int], count: int, config: Ini
 def matched_gaussians(scene: Scene, config: InitConfig, progress: bool, timer: StageTimer,
                       background=None) -> tuple[list, dict, dict | None]:
     """The matched path: ReferencePoints of every reference view, an info dict and the preview of the
-    first reference (InitResult.preview). One random Generator, seeded with config.seed, goes through
-    the references in order (see reference.process_reference)."""
+    first reference (InitResult.preview).
+
+    Reference views and their neighbours (Sec. 3.2), then per reference its dense matches (Sec. 3.2) and
+    process_reference (triangulation, sampling, colour and SH: Sec. 3.3-3.5), then hole filling. One
+    random Generator, seeded with config.seed, goes through the references in order.
+    """
     from tqdm.auto import tqdm
 
     from edgs.init.matchers import make_matcher
 
-    with timer.stage("neighbours"):
+    with timer.stage("neighbours"):  # Sec. 3.2
         refs = reference_views(scene, config)
         nbs = neighbour_views(scene, refs, config.num_neighbours, config)
     with timer.stage("matching"):
@@ -102,21 +106,26 @@ def matched_gaussians(scene: Scene, config: InitConfig, progress: bool, timer: S
     rng = np.random.default_rng(config.seed)
     parts, preview = [], None
     for r in tqdm(refs, desc="edgs init: match+triangulate per reference", disable=not progress, unit="ref"):
-        with timer.stage("matching"):
+        with timer.stage("matching"):  # Sec. 3.2
             ref_matches = matches.of_reference(r, nbs[r])
-        part = process_reference(scene, r, nbs[r], ref_matches, config, rng, timer, background)
-        covered, part.covered = part.covered, None
+        part = process_reference(scene, r, nbs[r], ref_matches, config, rng, timer, background)  # Sec. 3.3-3.5
+        covered, part.covered = part.covered, None  # (H*W,) bool, kept for the first reference only
         parts.append(part)
-        if preview is None:
-            preview = {"reference": r, "neighbours": nbs[r], "warps": [m[0] for m in ref_matches],
-                       "confidences": [m[1] for m in ref_matches], "sampled_pixels": part.pixels,
-                       "covered": covered, "stats": part.stats}
-    if config.fill_holes > 0:
+        preview = preview or match_preview(part, nbs[r], ref_matches, covered)
+    if config.fill_holes > 0:  # not in the paper
         with timer.stage("sampling"):
             gate_count = min(config.fill_gate_views, len(scene.train_ids) - 1)
             fill_holes(scene, parts, neighbour_views(scene, refs, gate_count, config), config)
     info = {"references": refs, "neighbours": {str(k): v for k, v in nbs.items()}, "pairs_matched": matches.pairs_run}
     return parts, info, preview
+
+
+def match_preview(part: ReferencePoints, neighbours: list[int], matches: list, covered: np.ndarray) -> dict:
+    """InitResult.preview of one reference: its neighbours, their warps (H, W, 2) and confidences (H, W),
+    the sampled pixels, the covered pixels (H*W,) bool and the reference's stats."""
+    return {"reference": part.reference, "neighbours": neighbours, "warps": [m[0] for m in matches],
+            "confidences": [m[1] for m in matches], "sampled_pixels": part.pixels, "covered": covered,
+            "stats": part.stats}
 
 
 def fill_holes(scene: Scene, parts: list[ReferencePoints], gate_views: dict[int, list[int]], config: InitConfig) -> None:

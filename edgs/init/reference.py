@@ -6,7 +6,8 @@
 3. the confidence and reprojection tests, the sampling distribution p^i and M pixels drawn from it
    (Sec. 3.4): `passing_matches`, sampling.py, `best_points`; optionally a multi-view re-solve of the
    sampled points (`refine_sampled`, not in the paper);
-4. colour, spherical harmonics (Sec. 3.5) and scale of each sampled splat: `colour_and_sh`;
+4. colour and spherical harmonics (Sec. 3.5, `colour_and_sh`) and the scale (`splats.pixel_scale`) of each
+   sampled splat;
 5. beyond the paper: samples on the pixels no neighbour matched, for hole filling (`hole_samples`).
 
 `process_reference` runs 2-5 and returns the reference's ReferencePoints.
@@ -189,9 +190,10 @@ def colour_and_sh(points, ref_color, cams, images, used, config: InitConfig) -> 
 
 def hole_samples(ref_cam: Camera, image: np.ndarray, tri: dict, passes: np.ndarray, foreground: np.ndarray | None,
                  matched_samples: int, background, config: InitConfig, rng: np.random.Generator) -> HoleCandidates:
-    """Hole-filling candidates of the reference: fill_holes x (the density of the matched samples) on its
-    pixels that no neighbour matched, except foreground-less pixels and those within fill_colour_tolerance
-    of `background` (3,) (they need no Gaussian). Draws the samples from `rng`."""
+    """Hole-filling candidates of the reference on its pixels that no neighbour matched, at fill_holes times
+    the density of its `matched_samples` over the matched pixels. Only foreground pixels (when an alpha
+    mask is given) farther than fill_colour_tolerance from `background` (3,) RGB get samples (the others
+    need no Gaussian). The samples are drawn from `rng`."""
     covered = passes.any(axis=0)
     cov = np.flatnonzero(covered)
     depth = np.zeros(covered.size)
@@ -211,15 +213,16 @@ def process_reference(scene: Scene, ref: int, neighbours: list[int], matches: li
 
     A pure function of its arguments and of `rng`'s state, for running references apart:
     * it reads the cameras of `ref` and `neighbours`, their images (scene.image), the alpha of `ref`
-      (scene.alpha, only with config.use_alpha_mask), `matches` (one (warp, confidence) per neighbour, in
-      the order of `neighbours`), `config` and `background` ((3,) RGB or None, used by hole filling only);
-      it writes nothing but the seconds of `timer`.
+      (scene.alpha, only with config.use_alpha_mask), `matches` (one (warp (H, W, 2) in neighbour pixels,
+      confidence (H, W)) per neighbour, in the order of `neighbours`), `config` and `background` ((3,)
+      RGB or None, used by hole filling only). It writes nothing but the seconds of `timer` (and the
+      scene's image cache).
     * randomness is drawn from `rng` only, in this order: the M samples (sampling.sample_pixels: one
-      rng.choice without replacement when p^i is uniform, else one Gumbel draw per passing pixel), then,
-      when fill_holes > 0, the hole samples (holes.hole_candidates, the same way). How many numbers are
-      drawn depends on the data, so the serial pipeline (one Generator seeded with config.seed, passed
-      through the references in order) is reproduced only by handing each reference the Generator state
-      that the earlier references left.
+      rng.choice without replacement when p^i is uniform, one Gumbel draw per passing pixel otherwise,
+      nothing when at most M pixels pass), then, when fill_holes > 0, the hole samples
+      (holes.hole_candidates, the same way). How many numbers are drawn depends on the data, so the serial
+      result (one Generator seeded with config.seed, passed through the references in order) is
+      reproduced only by handing each reference the Generator state that the earlier references left.
     """
     ref_cam = scene.cameras[ref]
     nb_cams = [scene.cameras[j] for j in neighbours]
