@@ -78,9 +78,8 @@ def test_quantize_is_png_rounding():
     assert metrics.quantize(v).tolist() == [[[0, 1, 1], [255, 255, 0]]]
 
 
-def test_fused_ssim_loss_equals_ours_when_present():
-    """The render stage's fused D-SSIM (used by the trainer when present) against our conv2d one."""
-    pytest.importorskip("edgs.render.ssim")
+def test_fused_ssim_loss_equals_the_reference():
+    """The fused D-SSIM kernel (the trainer's default) against the reference one (edgs.ssim)."""
     a, b = _pair(4)
     x = torch.from_numpy(a.astype(np.float32) / 255).requires_grad_(True)
     y = torch.from_numpy(b.astype(np.float32) / 255)

@@ -1,4 +1,4 @@
-"""Fused SSIM against a conv2d SSIM, an independent numpy SSIM and float64 finite differences."""
+"""Fused SSIM against the reference SSIM (edgs.ssim), an independent numpy SSIM and float64 finite differences."""
 from __future__ import annotations
 
 import numpy as np
@@ -6,7 +6,8 @@ import pytest
 import torch
 
 from edgs.render import cpu
-from edgs.render.ssim import dssim, fused_ssim, ssim_conv2d
+from edgs.render import ssim as render_ssim
+from edgs.render.ssim import dssim, fused_ssim, reference_ssim
 
 pytestmark = pytest.mark.skipif(not cpu.available(), reason="CPU kernels unavailable")
 
@@ -40,12 +41,12 @@ def numpy_ssim(x, y):
 
 
 @pytest.mark.parametrize("shape", [(1, 3, 37, 50), (2, 1, 16, 9), (3, 64, 40)])
-def test_fused_ssim_matches_conv2d_and_numpy(shape):
+def test_fused_ssim_matches_the_reference_and_numpy(shape):
     a, b = images(shape, torch.float64)
     x1 = a.clone().requires_grad_(True)
     x2 = a.clone().requires_grad_(True)
     s1 = fused_ssim(x1, b)
-    s2 = ssim_conv2d(x2, b)
+    s2 = reference_ssim(x2, b)
     s1.backward()
     s2.backward()
     assert abs(float((s1 - s2).detach())) < 1e-12
@@ -54,6 +55,22 @@ def test_fused_ssim_matches_conv2d_and_numpy(shape):
     planes_b = b.reshape(-1, shape[-2], shape[-1]).numpy()
     ref = np.mean([numpy_ssim(pa, pb) for pa, pb in zip(planes_a, planes_b)])
     assert abs(s1.item() - ref) < 1e-12
+    assert abs(s2.item() - ref) < 1e-12
+
+
+def test_fused_ssim_without_the_kernels_is_the_reference(monkeypatch):
+    """CPUs without the compiled kernels (and CUDA tensors) get edgs.ssim's values and gradient, and no
+    gradient reaches the target."""
+    a, b = images((2, 3, 21, 19), torch.float32, seed=4)
+    x1, x2 = a.clone().requires_grad_(True), a.clone().requires_grad_(True)
+    target = b.clone().requires_grad_(True)
+    expected = reference_ssim(x2, b)
+    expected.backward()
+    monkeypatch.setattr(render_ssim.cpu, "available", lambda: False)
+    got = fused_ssim(x1, target)
+    got.backward()
+    assert torch.equal(got.detach(), expected.detach()) and torch.equal(x1.grad, x2.grad)
+    assert target.grad is None
 
 
 def test_fused_ssim_float32_and_identity():
@@ -62,7 +79,7 @@ def test_fused_ssim_float32_and_identity():
     x2 = a.double().clone().requires_grad_(True)
     dssim(x1, b).backward()
     dssim(x2, b.double()).backward()
-    assert abs(float(fused_ssim(a, b)) - float(ssim_conv2d(a.double(), b.double()))) < 1e-5
+    assert abs(float(fused_ssim(a, b)) - float(reference_ssim(a.double(), b.double()))) < 1e-5
     assert float((x1.grad.double() - x2.grad).abs().max() / x2.grad.abs().max()) < 1e-4
     assert abs(float(fused_ssim(a, a)) - 1.0) < 1e-5
 

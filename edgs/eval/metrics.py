@@ -3,7 +3,7 @@
 Inputs are (H, W, 3) arrays: uint8 (divided by 255) or floats in [0, 1].
 
 * PSNR = 10 log10(1 / MSE) per image (the protocol averages per-view PSNR).
-* SSIM: 11x11 Gaussian window, sigma 1.5, C1 = 0.01^2, C2 = 0.03^2, mean over channels.
+* SSIM (edgs.ssim): 11x11 Gaussian window, sigma 1.5, C1 = 0.01^2, C2 = 0.03^2, mean over channels.
   `mode="3dgs"` (the protocol): zero-padded 'same' filtering, mean over every pixel.
   `mode="valid"`: mean over pixels whose window lies inside the image (= scikit-image's
   structural_similarity(gaussian_weights=True, sigma=1.5, use_sample_covariance=False)).
@@ -15,7 +15,7 @@ import math
 import numpy as np
 import torch
 
-from edgs.train.losses import ssim_map
+from edgs.ssim import WINDOW_SIZE, ssim_map
 
 
 def to_float64(image) -> torch.Tensor:
@@ -44,9 +44,9 @@ def psnr(image, reference) -> float:
 def ssim(image, reference, mode: str = "3dgs") -> float:
     x = to_float64(image).permute(2, 0, 1)[None]
     y = to_float64(reference).permute(2, 0, 1)[None]
-    s = ssim_map(x, y, window_size=11, sigma=1.5)
+    s = ssim_map(x, y)
     if mode == "valid":
-        pad = 5
+        pad = WINDOW_SIZE // 2
         s = s[..., pad:-pad, pad:-pad]
     elif mode != "3dgs":
         raise ValueError(f"unknown SSIM mode '{mode}' (3dgs or valid)")

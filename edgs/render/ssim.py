@@ -1,51 +1,25 @@
 """Fused SSIM / D-SSIM for training losses (CPU kernel with a hand-written backward).
 
-SSIM as in 3DGS: 11x11 Gaussian window (sigma 1.5), zero "same" padding, C1 = 0.01^2,
-C2 = 0.03^2, averaged over every pixel and channel. Images are [B,C,H,W] or [C,H,W]
-(any leading shape; the last two axes are H, W), values nominally in [0, 1].
-The gradient flows to img1 only (img2 is the target). CUDA tensors and CPUs without
-the compiled kernels use a conv2d implementation (`ssim_conv2d`).
+The SSIM of edgs.ssim (11x11 Gaussian window, sigma 1.5, zero "same" padding, C1 = 0.01^2,
+C2 = 0.03^2, averaged over every pixel and channel), computed by csrc's kernels in one pass.
+Images are [B,C,H,W] or [C,H,W] (any leading shape; the last two axes are H, W), values
+nominally in [0, 1]. The gradient flows to img1 only (img2 is the target). CUDA tensors,
+other dtypes and CPUs without the compiled kernels use edgs.ssim (`reference_ssim`).
 """
 from __future__ import annotations
 
 import math
 
 import torch
-import torch.nn.functional as F
 
 from edgs.render import cpu
-
-WINDOW = 11
-SIGMA = 1.5
-C1 = 0.01**2
-C2 = 0.03**2
+from edgs.ssim import ssim
 
 
-def gaussian_window(dtype=torch.float32, device=None) -> torch.Tensor:
-    """The normalised 1D window, [11]."""
-    x = torch.arange(WINDOW, dtype=torch.float64) - WINDOW // 2
-    g = torch.exp(-(x**2) / (2 * SIGMA**2))
-    return (g / g.sum()).to(dtype=dtype, device=device)
-
-
-def ssim_conv2d(img1: torch.Tensor, img2: torch.Tensor) -> torch.Tensor:
-    """Straightforward mean SSIM with a depthwise 11x11 conv2d (autograd for both inputs)."""
-    shape = img1.shape
-    x = img1.reshape(-1, 1, shape[-2], shape[-1])
-    y = img2.reshape(-1, 1, shape[-2], shape[-1])
-    g = gaussian_window(img1.dtype, img1.device)
-    w = (g[:, None] * g[None, :])[None, None]
-    pad = WINDOW // 2
-
-    def filt(t):
-        return F.conv2d(t, w, padding=pad)
-
-    mu1, mu2 = filt(x), filt(y)
-    s11 = filt(x * x) - mu1 * mu1
-    s22 = filt(y * y) - mu2 * mu2
-    s12 = filt(x * y) - mu1 * mu2
-    ssim_map = ((2 * mu1 * mu2 + C1) * (2 * s12 + C2)) / ((mu1 * mu1 + mu2 * mu2 + C1) * (s11 + s22 + C2))
-    return ssim_map.mean()
+def reference_ssim(img1: torch.Tensor, img2: torch.Tensor) -> torch.Tensor:
+    """Mean SSIM of [..., H, W] images by edgs.ssim (autograd; gradient to img1 only, as the kernel)."""
+    height, width = img1.shape[-2], img1.shape[-1]
+    return ssim(img1.reshape(-1, 1, height, width), img2.detach().reshape(-1, 1, height, width))
 
 
 PARALLEL_MIN_VALUES = 4_000_000  # below this, one thread: waking a second OpenMP thread (PASSIVE
@@ -94,7 +68,7 @@ def fused_ssim(img1: torch.Tensor, img2: torch.Tensor) -> torch.Tensor:
     if img1.dim() < 2:
         raise ValueError(f"fused_ssim: need images [..., H, W], got {tuple(img1.shape)}")
     if img1.is_cuda or img1.dtype not in (torch.float32, torch.float64) or not cpu.available():
-        return ssim_conv2d(img1, img2.detach())
+        return reference_ssim(img1, img2)
     return _FusedSSIM.apply(img1, img2)
 
 
