@@ -177,3 +177,26 @@ def test_render_uses_the_runs_background(tmp_path, spec, expected):
     render_run(run, path="orbit", out=tmp_path / "v.mp4", frames=1, png_dir=tmp_path / "png", progress=False)
     frame = np.asarray(imageio.imread(tmp_path / "png" / "frame_00000.png"))
     assert np.abs(frame[0, 0].astype(int) - expected).max() <= 1
+
+
+def test_png_frames_replace_only_earlier_frames(tmp_path):
+    """The frame folder is replaced when it holds only earlier frames; a folder with other files (or a
+    file of that name) is left as it is, with nothing written and no temporary left behind."""
+    from edgs.app.render_video import write_video
+    from edgs.errors import EdgsError
+
+    cams = ring_cameras(3)
+    gaussians = splats_at([[0.3, -0.2, 0.1]], [[1.0, 0.0, 0.0]], scale=0.05)
+    frames = tmp_path / "png"
+    frames.mkdir()
+    (frames / "frame_00009.png").write_bytes(b"old frame")
+    write_video(gaussians, cams, tmp_path / "v.mp4", png_dir=frames, progress=False)
+    assert sorted(p.name for p in frames.iterdir()) == [f"frame_{i:05d}.png" for i in range(3)]
+    for name, make in (("user", lambda p: (p.mkdir(), (p / "notes.txt").write_text("mine"))),
+                       ("plain_file", lambda p: p.write_text("mine"))):
+        make(tmp_path / name)
+        before = sorted(p.name for p in tmp_path.iterdir())
+        with pytest.raises(EdgsError, match="exists and holds other files; PNG frames not written"):
+            write_video(gaussians, cams, tmp_path / f"{name}.mp4", png_dir=tmp_path / name, progress=False)
+        assert sorted(p.name for p in tmp_path.iterdir()) == before  # no video, no staging folder
+    assert (tmp_path / "user" / "notes.txt").read_text() == "mine" and (tmp_path / "plain_file").read_text() == "mine"

@@ -45,6 +45,8 @@ def _sfm_config(args):
 
 
 def add_parser(subparsers) -> None:
+    from edgs.train.commands import _add_common as add_train_options
+
     sfm = subparsers.add_parser("sfm", help="poses from photos or a video (pycolmap SfM) -> COLMAP scene")
     sfm.add_argument("input", help="folder of photos, a video file, or (with --known-poses) a posed scene")
     sfm.add_argument("--out", required=True, help="output scene folder (images/, sparse/0/, sfm_report.json)")
@@ -67,12 +69,7 @@ def add_parser(subparsers) -> None:
     run.add_argument("--video-frames", type=int, default=120, help="frames of the result video")
     run.add_argument("--fps", type=float, default=30.0, help="frame rate of the result video")
     _add_sfm_options(run)
-    try:
-        from edgs.train.commands import _add_common as add_train_options
-    except ImportError:  # trainer not installed: `edgs run` cannot work, say so when called
-        add_train_options = None
-    if add_train_options is not None:
-        add_train_options(run.add_argument_group("training"))
+    add_train_options(run.add_argument_group("training"))
     run.set_defaults(func=cmd_run)
 
     view = subparsers.add_parser("view", help="browser viewer (viser) of a run's splats and cameras")
@@ -102,12 +99,13 @@ def add_parser(subparsers) -> None:
 
 
 def cmd_sfm(args) -> int:
-    from edgs.app.run import load_scene_any, sfm_from_input
+    from edgs.app.run import sfm_from_input
+    from edgs.scene import load_scene
     from edgs.scene.sfm import triangulate_known_poses
 
     config = _sfm_config(args)
     if args.known_poses:
-        scene = load_scene_any(args.input, format=args.format, data_factor=args.data_factor)
+        scene = load_scene(args.input, format=args.format, data_factor=args.data_factor)
         report = triangulate_known_poses(scene, args.out, config, source=args.input)
     else:
         report = sfm_from_input(args.input, args.out, config, num_frames=args.frames)
@@ -123,11 +121,8 @@ def cmd_sfm(args) -> int:
 
 def cmd_run(args) -> int:
     from edgs.app.run import print_summary, run_pipeline
+    from edgs.train.commands import config_from_args
 
-    try:
-        from edgs.train.commands import config_from_args
-    except ImportError as exc:
-        raise EdgsError(f"edgs run needs the trainer (edgs.train): {exc}") from exc
     if args.video_frames < 1:
         raise EdgsError("--video-frames must be at least 1")
     args_for_train = argparse.Namespace(**{k: v for k, v in vars(args).items() if k not in ("input", "out", "format")})

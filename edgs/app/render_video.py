@@ -8,15 +8,14 @@ and encoded with imageio-ffmpeg (H.264, yuv420p); outputs appear atomically.
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import tempfile
+from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from edgs.errors import EdgsError
+from edgs.io.files import atomic_folder, atomic_path
 from edgs.scene.cameras import Camera
 
 
@@ -69,10 +68,10 @@ def load_run(path: str | Path, load_scene: bool = True) -> RunData:
         if not scene_path.is_absolute() and not scene_path.exists():
             scene_path = run_dir / scene_path
         if scene_path.exists():
-            from edgs.app.run import load_scene_any
+            from edgs.scene import load_scene
 
-            scene = load_scene_any(scene_path, format=config.get("scene_format") or None,
-                                data_factor=config.get("data_factor"))
+            scene = load_scene(scene_path, format=config.get("scene_format") or None,
+                               data_factor=config.get("data_factor"))
             cameras = scene.train_cameras or scene.cameras
             background = np.asarray(scene.background, dtype=np.float64)
     if not cameras:
@@ -90,12 +89,9 @@ def run_background(spec, scene, default: np.ndarray) -> np.ndarray:
         return np.asarray(spec, dtype=np.float64).reshape(3)
     text = str(spec).strip().lower()
     if scene is not None:
-        try:
-            from edgs.train.trainer import resolve_background
-        except ImportError:
-            resolve_background = None
-        if resolve_background is not None:
-            return np.asarray(resolve_background(text, scene), dtype=np.float64)
+        from edgs.train.trainer import resolve_background
+
+        return np.asarray(resolve_background(text, scene), dtype=np.float64)
     named = {"black": np.zeros(3), "white": np.ones(3)}
     if text in named:
         return named[text]
@@ -167,9 +163,6 @@ def write_video(
 
     Returns {"video", "frames", "width", "height", "fps", "png_dir"}.
     """
-    import imageio.v2 as imageio
-    from tqdm import tqdm
-
     out = Path(out)
     if out.suffix.lower() not in (".mp4", ".mov", ".mkv", ".m4v"):
         raise EdgsError(f"{out}: the video must be an .mp4 (or .mov/.mkv) file")
@@ -178,41 +171,42 @@ def write_video(
     if len(sizes) != 1:
         raise EdgsError(f"camera path has frames of different sizes {sorted(sizes)}")
     width, height = sizes.pop()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp_video = out.with_name(f".{out.stem}.tmp-{os.getpid()}{out.suffix}")
-    tmp_png = None
-    if png_dir is not None:
-        png_dir = Path(png_dir)
-        png_dir.parent.mkdir(parents=True, exist_ok=True)
-        tmp_png = Path(tempfile.mkdtemp(prefix=f".{png_dir.name}.tmp-", dir=png_dir.parent))
-    gaussians = gaussians.to(device)  # once, not per frame
+    png_dir = None if png_dir is None else Path(png_dir)
+    with ExitStack() as outputs:  # both are renamed into place when every frame is written
+        video_tmp = outputs.enter_context(atomic_path(out))
+        frames_tmp = None if png_dir is None else _enter_frame_folder(outputs, png_dir)
+        _encode(gaussians.to(device), cameras, video_tmp, frames_tmp, fps, background, device, progress)
+    return {"video": str(out), "frames": len(cameras), "width": width, "height": height, "fps": float(fps),
+            "png_dir": None if png_dir is None else str(png_dir)}
+
+
+def _encode(gaussians, cameras: list[Camera], video: Path, frames_dir: Path | None, fps: float, background,
+            device: str, progress: bool) -> None:
+    """Render each camera into the H.264 file `video` (and frame_XXXXX.png files in `frames_dir`)."""
+    import imageio.v2 as imageio
+    from tqdm import tqdm
+
     writer = imageio.get_writer(
-        str(tmp_video), format="FFMPEG", fps=float(fps), codec="libx264", pixelformat="yuv420p",
+        str(video), format="FFMPEG", fps=float(fps), codec="libx264", pixelformat="yuv420p",
         quality=8, macro_block_size=1, ffmpeg_log_level="error",
     )
     try:
         for index, camera in enumerate(tqdm(cameras, desc="rendering", unit="frame", disable=not progress)):
             frame = render_frame(gaussians, camera, background, device)
             writer.append_data(frame)
-            if tmp_png is not None:
-                imageio.imwrite(tmp_png / f"frame_{index:05d}.png", frame)
+            if frames_dir is not None:
+                imageio.imwrite(frames_dir / f"frame_{index:05d}.png", frame)
+    finally:
         writer.close()
-    except BaseException:
-        writer.close()
-        tmp_video.unlink(missing_ok=True)
-        if tmp_png is not None:
-            shutil.rmtree(tmp_png, ignore_errors=True)
-        raise
-    os.replace(tmp_video, out)
-    if tmp_png is not None:
-        if png_dir.exists():
-            if not (png_dir.is_dir() and _only_frames(png_dir)):  # never delete user files
-                shutil.rmtree(tmp_png, ignore_errors=True)
-                raise EdgsError(f"{png_dir}: exists and holds other files; PNG frames not written")
-            shutil.rmtree(png_dir)
-        os.replace(tmp_png, png_dir)
-    return {"video": str(out), "frames": len(cameras), "width": width, "height": height, "fps": float(fps),
-            "png_dir": None if png_dir is None else str(png_dir)}
+
+
+def _enter_frame_folder(outputs: ExitStack, png_dir: Path) -> Path:
+    """The staging folder of the PNG frames; an existing `png_dir` is replaced only when it holds
+    nothing but earlier frames (never user files)."""
+    try:
+        return outputs.enter_context(atomic_folder(png_dir, may_replace=_only_frames))
+    except FileExistsError:
+        raise EdgsError(f"{png_dir}: exists and holds other files; PNG frames not written") from None
 
 
 def _only_frames(folder: Path) -> bool:

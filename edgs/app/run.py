@@ -16,31 +16,17 @@ from pathlib import Path
 from edgs.errors import SceneError
 
 
-def load_scene_any(path: str | Path, format: str | None = None, data_factor: int | None = None):
-    """edgs.scene.load_scene (whichever module provides it)."""
-    try:
-        from edgs.scene.loaders import load_scene
-    except ImportError:  # pragma: no cover - older layout
-        from edgs.scene import load_scene
-    return load_scene(path, format=format, data_factor=data_factor)
-
-
 def has_poses(path: str | Path, format: str | None = None) -> bool:
     """True when `path` is a scene folder that load_scene reads (it has cameras)."""
+    from edgs.scene import detect_format, load_scene
+
     path = Path(path)
     if not path.is_dir():
         return False
     try:
-        from edgs.scene.loaders import detect_format  # type: ignore[attr-defined]
-    except ImportError:
-        detect_format = None
-    if detect_format is not None and format is None:
-        try:
+        if format is None:
             return detect_format(path) is not None
-        except SceneError:
-            return False
-    try:
-        load_scene_any(path, format=format)
+        load_scene(path, format=format)
         return True
     except SceneError:
         return False
