@@ -25,6 +25,7 @@ from typing import Callable
 
 from edgs.bench.scenes import SceneSpec
 from edgs.bench.suites import BenchConfig, Budget, Suite, fingerprint
+from edgs.io.files import json_default, write_text
 
 SCHEMA_VERSION = 1
 # bump when the meaning of a result changes, so that old files are recomputed
@@ -107,11 +108,7 @@ class ResultStore:
 
     def save(self, record: dict) -> Path:
         path = self.path(record["suite"], record["scene"], record["config"])
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(record, indent=1, default=_json_default))
-        os.replace(tmp, path)
-        return path
+        return write_text(path, json.dumps(record, indent=1, default=json_default))
 
     def find_ok(self, scene: str, fp: str, code: str | None = None) -> dict | None:
         """A finished result with this fingerprint in any suite (made by `code`, if given)."""
@@ -136,14 +133,6 @@ def _read_json(path: Path) -> dict | None:
         return json.loads(path.read_text())
     except (OSError, ValueError):
         return None
-
-
-def _json_default(obj):
-    if isinstance(obj, Path):
-        return str(obj)
-    if hasattr(obj, "tolist"):
-        return obj.tolist()
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
 _CODE_VERSION: str | None = None

@@ -7,10 +7,11 @@ argument is a scene path; "generated" is a synthetic scene written on the fly by
 from __future__ import annotations
 
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from edgs.errors import SceneError
+from edgs.io.files import atomic_folder
 
 
 @dataclass(frozen=True)
@@ -87,7 +88,7 @@ def parse_scene_list(values: list[str] | None) -> list[str]:
 
 
 def materialize(spec: SceneSpec, cache_dir: str | Path) -> SceneSpec:
-    """The spec with a path on disk (writes a generated scene once, atomically)."""
+    """The spec with a path on disk (writes a generated scene once, atomically, into `cache_dir`)."""
     if spec.generated is None or spec.path:
         return spec
     n, w, h, seed = spec.generated
@@ -95,18 +96,8 @@ def materialize(spec: SceneSpec, cache_dir: str | Path) -> SceneSpec:
     if not (out / ".complete").exists():
         from edgs.scene.synthetic import write_scene
 
-        tmp = out.with_name(out.name + ".tmp")
-        if tmp.exists():
-            import shutil
-
-            shutil.rmtree(tmp)
-        write_scene(tmp, n_views=n, width=w, height=h, seed=seed, formats=("colmap",))
-        (tmp / ".complete").write_text("ok\n")
-        if out.exists():
-            import shutil
-
-            shutil.rmtree(out)
-        os.replace(tmp, out)
-    from dataclasses import replace
-
+        # a folder without the .complete mark is an interrupted earlier write of this cache entry
+        with atomic_folder(out, may_replace=lambda _: True) as stage:
+            write_scene(stage, n_views=n, width=w, height=h, seed=seed, formats=("colmap",))
+            (stage / ".complete").write_text("ok\n")
     return replace(spec, path=str(out / "colmap"))

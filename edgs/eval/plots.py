@@ -2,8 +2,9 @@
 from __future__ import annotations
 
 import csv
-import os
 from pathlib import Path
+
+from edgs.io.files import save_figure
 
 
 def read_convergence(path: str | Path) -> list[dict]:
@@ -35,9 +36,4 @@ def plot_psnr_over_time(runs: dict[str, str | Path], out_png: str | Path, title:
     if runs:
         ax.legend()
     fig.tight_layout()
-    out_png = Path(out_png)
-    tmp = out_png.with_name(out_png.stem + ".tmp.png")
-    fig.savefig(tmp)
-    plt.close(fig)
-    os.replace(tmp, out_png)
-    return out_png
+    return save_figure(fig, out_png)

@@ -1,7 +1,7 @@
 """Training checkpoints: parameters, optimiser and strategy state, RNG states, progress.
 
-A checkpoint is one `torch.save` file written atomically (temporary name, fsync, rename), so
-an interrupted write never replaces the last good checkpoint.
+A checkpoint is one `torch.save` file written atomically (edgs.io.files: temporary name, fsync,
+rename), so an interrupted write never replaces the last good checkpoint.
 """
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from edgs.errors import EdgsError
+from edgs.io.files import atomic_path
 
 CHECKPOINT_VERSION = 1
 
@@ -37,14 +38,11 @@ def set_rng_state(state: dict[str, Any]) -> None:
 def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
     """Write `payload` (tensors, dicts, numbers) to `path` atomically; returns the path."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     data = dict(payload, checkpoint_version=CHECKPOINT_VERSION)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         torch.save(data, fh)
         fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+        os.fsync(fh.fileno())  # on disk before the rename makes it the checkpoint
     return path
 
 

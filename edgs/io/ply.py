@@ -6,7 +6,6 @@ with logit opacity, log scales, wxyz quaternions and f_rest stored channel-major
 """
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -14,11 +13,11 @@ import torch
 from plyfile import PlyData, PlyElement
 
 from edgs.gaussians import Gaussians
+from edgs.io.files import atomic_path
 
 
 def write_ply(path: str | Path, gaussians: Gaussians) -> None:
-    """Write atomically (temporary name, then rename)."""
-    path = Path(path)
+    """Write a binary little-endian .ply of float32 properties, atomically (edgs.io.files)."""
     g = gaussians.detach().to("cpu")
     n = len(g)
     k = g.shN.shape[1]
@@ -33,10 +32,8 @@ def write_ply(path: str | Path, gaussians: Gaussians) -> None:
     data = np.empty(n, dtype=[(name, "f4") for name, _ in columns])
     for name, values in columns:
         data[name] = np.asarray(values, dtype=np.float32)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    PlyData([PlyElement.describe(data, "vertex")], text=False).write(str(tmp))
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        PlyData([PlyElement.describe(data, "vertex")], text=False).write(str(tmp))
 
 
 def read_ply(path: str | Path) -> Gaussians:
