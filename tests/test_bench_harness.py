@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from edgs.bench import report as report_mod
+from edgs.bench import tables
 from edgs.bench.curves import time_to_target
 from edgs.bench.initpost import add_noise, duplicate
 from edgs.bench.motion import MotionTracker
@@ -376,13 +377,13 @@ def test_sparse_groups_share_one_panel_and_are_compared(tmp_path):
     store = ResultStore(tmp_path / "bench")
     run_suite(SUITES["sparse"], _specs()[:1], BUDGETS["tiny"], store, FakeRunner(), progress=False)
     records = store.records("sparse", ["alpha"])
-    lines = report_mod.sweep_lines(records, report_mod.sweep_panels(SUITES["sparse"]))
+    lines = tables.sweep_lines(records, tables.sweep_panels(SUITES["sparse"]))
     # EDGS and 3DGS over the number of training views: one panel, two lines of two points
     assert list(lines) == ["training views"]
     assert sorted(lines["training views"]) == [("alpha", "3DGS"), ("alpha", "EDGS")]
     assert [x for x, _ in lines["training views"][("alpha", "EDGS")]] == [12, 24]
     # without the mapping each group is its own panel
-    assert sorted(report_mod.sweep_lines(records)) == ["3DGS", "EDGS"]
+    assert sorted(tables.sweep_lines(records)) == ["3DGS", "EDGS"]
     md = tmp_path / "r.md"
     report_mod.write_report(md, [SUITES["sparse"]], store, ["alpha"], tmp_path / "fig", "cmd")
     text = md.read_text()
@@ -410,3 +411,19 @@ def test_estimate_counts_runs_left_and_not_the_skipped_ones(tmp_path):
     assert available[1] == missing[1] == 0
     assert available[0] == pytest.approx(2 * median, rel=0.02)
     assert missing[0] == pytest.approx(median, rel=0.02)
+
+
+def test_materialize_writes_a_generated_scene_once_and_atomically(tmp_path):
+    from edgs.bench.scenes import materialize, resolve_scene
+
+    spec = resolve_scene("generated", generated=(4, 24, 18, 0))
+    cache = tmp_path / "scenes"
+    leftover = cache / "generated_4v_24x18_s0"
+    leftover.mkdir(parents=True)
+    (leftover / "half_written.txt").write_text("an interrupted earlier write (no .complete)")
+    done = materialize(spec, cache)
+    assert done.path == str(leftover / "colmap") and (leftover / ".complete").is_file()
+    assert not (leftover / "half_written.txt").exists()
+    assert sorted(p.name for p in cache.iterdir()) == ["generated_4v_24x18_s0"]  # no staging folder left
+    stamp = (leftover / ".complete").stat().st_mtime_ns
+    assert materialize(spec, cache) == done and (leftover / ".complete").stat().st_mtime_ns == stamp  # kept

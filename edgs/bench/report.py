@@ -1,4 +1,5 @@
-"""docs/paper_results.md and its PNG plots, generated from the result files only.
+"""docs/paper_results.md, generated from the result files only: the document, its sections and the
+automatic factual statements (numbers and tables: edgs.bench.tables; PNG plots: edgs.bench.figures).
 
 Every number in the report is read from `<out>/<suite>/<scene>/<config>.json`; nothing is
 typed by hand except the "Reading" section, which a person fills in and which is kept
@@ -6,288 +7,23 @@ when the report is regenerated (text between the READING markers).
 """
 from __future__ import annotations
 
-import math
 import os
 from pathlib import Path
 
 import numpy as np
 
-from edgs.bench.curves import time_to_target
+from edgs.bench.figures import plot_curves, plot_motion, plot_sweep
 from edgs.bench.runner import ResultStore, machine_info
 from edgs.bench.suites import Suite
+from edgs.bench.tables import (MOTION_KEYS, finite, fmt, fmt_count, md_table, mean_table, metric, metrics_table,
+                               sweep_lines, sweep_panels, time_to_baseline, time_to_target_cell)
+from edgs.io.files import write_text
 
 READING_BEGIN = "<!-- READING:BEGIN (kept when the report is regenerated) -->"
 READING_END = "<!-- READING:END -->"
 READING_PLACEHOLDER = ("_To be written by a person after looking at the numbers and plots above: what "
                        "reproduces the paper, what does not, and why (budget, data, CPU)._")
 
-METRICS = (("psnr", "PSNR ↑", 2), ("ssim", "SSIM ↑", 3), ("lpips", "LPIPS ↓", 3))
-
-
-# -- number formatting (tests parse these back) --------------------------------------
-def fmt(value, digits: int = 2) -> str:
-    if value is None or (isinstance(value, float) and math.isnan(value)):
-        return "n/a"
-    return f"{value:.{digits}f}"
-
-
-def fmt_count(value) -> str:
-    return "n/a" if value is None else f"{int(value):d}"
-
-
-def metric(record: dict, name: str):
-    return (record.get("metrics") or {}).get(name)
-
-
-def final_curve_value(record: dict, name: str):
-    """The last evaluated value of `name` on the convergence curve (None if none)."""
-    values = [p[name] for p in record.get("curve") or [] if _finite(p.get(name))]
-    return values[-1] if values else None
-
-
-def first_curve_value(record: dict, name: str):
-    """The value of `name` at the first curve point (step 0: the init as rendered)."""
-    values = [p[name] for p in record.get("curve") or [] if _finite(p.get(name))]
-    return values[0] if values else None
-
-
-def _finite(v) -> bool:
-    return isinstance(v, (int, float)) and not math.isnan(v)
-
-
-def curve_xy(record: dict, name: str) -> list[tuple[float, float]]:
-    return [(p["seconds"], p[name]) for p in record.get("curve") or []
-            if _finite(p.get(name)) and _finite(p.get("seconds"))]
-
-
-# -- tables -----------------------------------------------------------------------
-def _md_table(header: list[str], rows: list[list[str]]) -> list[str]:
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    lines += ["| " + " | ".join(r) + " |" for r in rows]
-    return lines
-
-
-def metrics_table(records: list[dict], config_order: list[str]) -> tuple[list[str], list[str]]:
-    """Rows of one scene: config, PSNR, SSIM, LPIPS, wall s (incl. init), init s, #Gaussians."""
-    by_config = {r["config"]: r for r in records}
-    rows, reasons, lpips_missing = [], [], {}
-    for name in config_order:
-        r = by_config.get(name)
-        if r is None:
-            continue
-        if r.get("status") != "ok":
-            rows.append([f"{r['label']} (`{name}`)", *([r.get("status", "?")] + [""] * 6)])
-            reasons.append(f"`{name}` {r.get('status')}: {r.get('reason', '')}")
-            continue
-        seconds = r.get("seconds") or {}
-        lp = metric(r, "lpips")
-        if lp is None:
-            lpips_missing.setdefault(metric(r, "lpips_reason") or "not reported", []).append(f"`{name}`")
-        rows.append([f"{r['label']} (`{name}`)", fmt(metric(r, "psnr"), 2), fmt(metric(r, "ssim"), 3), fmt(lp, 3),
-                     fmt(seconds.get("total"), 1), fmt(seconds.get("init"), 1), fmt_count(r.get("num_gaussians")),
-                     fmt(first_curve_value(r, "psnr"), 2)])
-    for reason, names in lpips_missing.items():
-        reasons.append(f"LPIPS n/a for {', '.join(names)}: {reason}")
-    header = ["configuration", "PSNR ↑", "SSIM ↑", "LPIPS ↓", "wall s (incl. init)", "init s", "#Gaussians",
-              "PSNR at step 0"]
-    return _md_table(header, rows), reasons
-
-
-def mean_table(records: list[dict], config_order: list[str], scenes: list[str]) -> list[str]:
-    """Mean over scenes of each configuration (finished runs only; the count says how many)."""
-    rows = []
-    for name in config_order:
-        ok = [r for r in records if r["config"] == name and r.get("status") == "ok"]
-        if not ok:
-            continue
-        label = ok[0]["label"]
-
-        def mean(values):
-            vals = [v for v in values if _finite(v)]
-            return sum(vals) / len(vals) if vals else None
-
-        rows.append([f"{label} (`{name}`)", f"{len(ok)}/{len(scenes)}",
-                     fmt(mean(metric(r, "psnr") for r in ok), 2), fmt(mean(metric(r, "ssim") for r in ok), 3),
-                     fmt(mean(metric(r, "lpips") for r in ok), 3),
-                     fmt(mean((r.get("seconds") or {}).get("total") for r in ok), 1),
-                     fmt_count(mean(r.get("num_gaussians") for r in ok))])
-    header = ["configuration", "scenes", "PSNR ↑", "SSIM ↑", "LPIPS ↓", "wall s (incl. init)", "#Gaussians"]
-    return _md_table(header, rows)
-
-
-def time_to_baseline(records: list[dict], baseline: str) -> list[dict]:
-    """Per configuration: time to reach the baseline's final curve PSNR and SSIM.
-
-    The targets are the baseline's last convergence-curve values (same test views and
-    in-memory evaluation as every curve), times include initialisation, `fraction` is the
-    time over the baseline's total wall time.
-    """
-    base = next((r for r in records if r["config"] == baseline and r.get("status") == "ok"), None)
-    if base is None:
-        return []
-    out = []
-    total = (base.get("seconds") or {}).get("total")
-    for r in records:
-        if r.get("status") != "ok":
-            continue
-        entry = {"config": r["config"], "label": r["label"]}
-        for name in ("psnr", "ssim"):
-            target = final_curve_value(base, name)
-            t = time_to_target(curve_xy(r, name), target) if target is not None else None
-            entry[name] = {"target": target, "seconds": t,
-                           "fraction": (t / total) if (t is not None and total) else None}
-        out.append(entry)
-    return out
-
-
-def _ttt_cell(entry: dict) -> str:
-    if entry["seconds"] is None:
-        return "not reached" if entry["target"] is not None else "n/a"
-    frac = entry["fraction"]
-    return f"{entry['seconds']:.1f} s" + (f" ({100 * frac:.0f}%)" if frac is not None else "")
-
-
-# -- plots ------------------------------------------------------------------------
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def plot_curves(records_by_scene: dict[str, list[dict]], config_order: list[str], path: Path,
-                metric_name: str = "psnr") -> Path | None:
-    """Test metric over wall time (incl. init), one panel per scene (paper Fig. teaser)."""
-    scenes = [s for s, recs in records_by_scene.items() if any(curve_xy(r, metric_name) for r in recs)]
-    if not scenes:
-        return None
-    plt = _plt()
-    fig, axes = plt.subplots(1, len(scenes), figsize=(4.6 * len(scenes), 3.6), squeeze=False)
-    for ax, scene in zip(axes[0], scenes):
-        by_config = {r["config"]: r for r in records_by_scene[scene]}
-        for name in config_order:
-            r = by_config.get(name)
-            xy = curve_xy(r, metric_name) if r else []
-            if xy:
-                ax.plot([p[0] for p in xy], [p[1] for p in xy], marker=".", label=r["label"])
-        ax.set_title(scene)
-        ax.set_xlabel("wall time incl. init (s)")
-        ax.set_ylabel(f"test {metric_name.upper()}")
-        ax.grid(alpha=0.3)
-    axes[0][-1].legend(fontsize=7, loc="lower right")
-    fig.tight_layout()
-    return _save(fig, path)
-
-
-def sweep_panels(suite: Suite) -> dict[str, str]:
-    """Group -> shared plot panel, for the suite's configurations that name one."""
-    return {c.group: c.panel for c in suite.configs if c.group and c.panel}
-
-
-def sweep_lines(records: list[dict], panels: dict[str, str] | None = None) -> dict[str, dict]:
-    """Sweep points by panel: {panel: {(scene, group): [(x, record), ...] sorted by x}}.
-
-    `panels` maps a group to the panel (x-axis) it is drawn in; groups without an entry get
-    their own panel, named after the group."""
-    panels = panels or {}
-    out: dict[str, dict] = {}
-    for r in records:
-        group = r.get("group")
-        if not group or r.get("x") is None or r.get("status") != "ok":
-            continue
-        line = out.setdefault(panels.get(group) or group, {}).setdefault((r["scene"], group), [])
-        line.append((r["x"], r))
-    for lines in out.values():
-        for pts in lines.values():
-            pts.sort(key=lambda p: p[0])
-    return out
-
-
-def plot_sweep(records: list[dict], path: Path, reference: str = "3dgs",
-               panels: dict[str, str] | None = None) -> Path | None:
-    """Metric against the swept value, one panel per (sweep panel, metric); one line per scene
-    and group, the reference configuration (3DGS) as a dashed line per scene."""
-    by_panel = sweep_lines(records, panels)
-    if not by_panel:
-        return None
-    names = ["psnr", "ssim", "lpips"]
-    names = [m for m in names if any(_finite(metric(r, m)) for r in records if r.get("status") == "ok")]
-    plt = _plt()
-    titles = sorted(by_panel)
-    fig, axes = plt.subplots(len(names), len(titles), figsize=(4.2 * len(titles), 3.0 * len(names)), squeeze=False)
-    scenes = sorted({r["scene"] for r in records})
-    colors = {s: f"C{i}" for i, s in enumerate(scenes)}
-    for j, title in enumerate(titles):
-        lines = by_panel[title]
-        groups = sorted({g for _, g in lines})
-        styles = {g: ("-o", "-s", "-^", "-D")[k % 4] for k, g in enumerate(groups)}
-        for i, m in enumerate(names):
-            ax = axes[i][j]
-            for (scene, group), pts in sorted(lines.items()):
-                xy = [(x, metric(r, m)) for x, r in pts if _finite(metric(r, m))]
-                if xy:
-                    label = scene if len(groups) == 1 else f"{scene}, {group}"
-                    ax.plot([p[0] for p in xy], [p[1] for p in xy], styles[group], color=colors[scene], label=label)
-            for scene in scenes:
-                ref = next((r for r in records if r["scene"] == scene and r["config"] == reference
-                            and r.get("status") == "ok" and _finite(metric(r, m))), None)
-                if ref:
-                    ax.axhline(metric(ref, m), color=colors[scene], ls="--", lw=1, label=f"{scene} 3DGS")
-            ax.set_xlabel(title)
-            ax.set_ylabel(m.upper())
-            ax.grid(alpha=0.3)
-            if i == 0 and (len(groups) > 1 or j == len(titles) - 1):
-                ax.legend(fontsize=7)
-    fig.tight_layout()
-    return _save(fig, path)
-
-
-MOTION_KEYS = (("displacement_position", "position displacement"),
-               ("trajectory_position", "position trajectory length"),
-               ("displacement_color", "colour displacement"), ("trajectory_color", "colour trajectory length"))
-
-
-def plot_motion(records: list[dict], path: Path) -> Path | None:
-    """Histograms of displacement and trajectory length (log x), per scene and quantity."""
-    import numpy as np
-
-    ok = [r for r in records if r.get("status") == "ok" and r.get("motion")]
-    scenes = sorted({r["scene"] for r in ok})
-    if not scenes:
-        return None
-    plt = _plt()
-    fig, axes = plt.subplots(len(scenes), 4, figsize=(16, 3.0 * len(scenes)), squeeze=False)
-    for i, scene in enumerate(scenes):
-        recs = [r for r in ok if r["scene"] == scene]
-        for j, (key, title) in enumerate(MOTION_KEYS):
-            ax = axes[i][j]
-            vals = {r["label"]: np.asarray(r["motion"]["values"][key], float) for r in recs}
-            positive = np.concatenate([v[v > 0] for v in vals.values()] or [np.ones(1)])
-            if positive.size == 0:
-                positive = np.ones(1)
-            lo, hi = positive.min(), max(positive.max(), positive.min() * 10)
-            bins = np.logspace(np.log10(lo), np.log10(hi), 40)
-            for label, v in vals.items():
-                ax.hist(np.clip(v, lo, hi), bins=bins, alpha=0.5, label=label)
-            ax.set_xscale("log")
-            ax.xaxis.set_minor_formatter(plt.NullFormatter())
-            ax.set_title(f"{scene}: {title}", fontsize=9)
-            ax.set_xlabel("normalised scene units" if "position" in key else "RGB")
-        axes[i][0].legend(fontsize=7)
-    fig.tight_layout()
-    return _save(fig, path)
-
-
-def _save(fig, path: Path) -> Path:
-    plt = _plt()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
-    return path
 
 
 # -- the document -----------------------------------------------------------------
@@ -366,7 +102,7 @@ def _time_to_target_lines(suite: Suite, by_scene: dict, facts: list[str]) -> lis
         entries = time_to_baseline(recs, suite.baseline)
         base = next((r for r in recs if r["config"] == suite.baseline and r.get("status") == "ok"), None)
         for e in entries:
-            rows.append([scene, f"{e['label']} (`{e['config']}`)", _ttt_cell(e["psnr"]), _ttt_cell(e["ssim"])])
+            rows.append([scene, f"{e['label']} (`{e['config']}`)", time_to_target_cell(e["psnr"]), time_to_target_cell(e["ssim"])])
             if e["config"] == suite.baseline or base is None:
                 continue
             total = (base.get("seconds") or {}).get("total")
@@ -388,14 +124,14 @@ def _time_to_target_lines(suite: Suite, by_scene: dict, facts: list[str]) -> lis
         return []
     return ["", f"Time to reach the {base_label} final PSNR / SSIM (from convergence.csv, linear interpolation, "
                 "wall time incl. init; % of the baseline's wall time):", "",
-            *_md_table(["scene", "configuration", "to PSNR", "to SSIM"], rows)]
+            *md_table(["scene", "configuration", "to PSNR", "to SSIM"], rows)]
 
 
 def _sweep_facts(suite: Suite, records: list[dict]) -> list[str]:
     """Per scene and sweep: final PSNR at the smallest and the largest swept value; where groups
     share a panel (EDGS and 3DGS over training views), their PSNR difference at each value."""
     facts = []
-    ok = [r for r in records if r.get("status") == "ok" and r.get("x") is not None and _finite(metric(r, "psnr"))]
+    ok = [r for r in records if r.get("status") == "ok" and r.get("x") is not None and finite(metric(r, "psnr"))]
     for scene in sorted({r["scene"] for r in ok}):
         for group in sorted({r["group"] for r in ok if r["scene"] == scene}):
             pts = sorted((r["x"], metric(r, "psnr")) for r in ok if r["scene"] == scene and r["group"] == group)
@@ -418,7 +154,7 @@ def _sweep_facts(suite: Suite, records: list[dict]) -> list[str]:
 
 
 def _diff(a, b):
-    return a - b if _finite(a) and _finite(b) else None
+    return a - b if finite(a) and finite(b) else None
 
 
 def _moved_medians(motion: dict) -> tuple[int, dict]:
@@ -443,10 +179,10 @@ def _motion_lines(records: list[dict], facts: list[str]) -> list[str]:
                           [fmt(moved_median[k], 4) for k, _ in MOTION_KEYS])
     lines = ["", "Medians over the tracked Gaussians that survive to the end (positions in the trainer's "
                  "normalised scene units, colours as RGB):", "",
-             *_md_table(["scene", "configuration", "alive/tracked"] + [t for _, t in MOTION_KEYS], rows),
+             *md_table(["scene", "configuration", "alive/tracked"] + [t for _, t in MOTION_KEYS], rows),
              "", "The same over the survivors that moved at all (Gaussians no view sees get no gradient "
                  "and stay put; random inits have many):", "",
-             *_md_table(["scene", "configuration", "moved/alive"] + [t for _, t in MOTION_KEYS], moved_rows)]
+             *md_table(["scene", "configuration", "moved/alive"] + [t for _, t in MOTION_KEYS], moved_rows)]
     for scene in sorted({r["scene"] for r in ok}):
         edgs = next((r for r in ok if r["scene"] == scene and r["config"] == "edgs"), None)
         base = next((r for r in ok if r["scene"] == scene and r["config"] == "3dgs"), None)
@@ -509,8 +245,5 @@ def write_report(path: str | Path, suites: list[Suite], store: ResultStore, scen
     lines += ["## Automatic comparisons", ""]
     lines += [f"- {f}" for f in all_facts] or ["_None yet._"]
     lines += ["", "## Reading", "", READING_BEGIN, reading, READING_END, "", *body]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("\n".join(lines) + "\n")
-    os.replace(tmp, path)
-    return path
+    return write_text(path, "\n".join(lines) + "\n")
+
