@@ -79,10 +79,9 @@ def import_graph(package_dir: Path = PACKAGE_DIR) -> dict[str, set[str]]:
     return {name: imports_of(name, path, modules) for name, path in modules.items()}
 
 
-def find_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
-    """One circle per strongly connected component with more than one module (or a self-loop), each as
-    the module path [a, b, ..., a]. Tarjan's algorithm finds the components, a breadth-first search
-    inside each the shortest circle through its first module (sorted, so the output is stable)."""
+def circular_components(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components with more than one module (or a self-loop), each sorted: every
+    module of one imports, through the others, itself (Tarjan's algorithm)."""
     index: dict[str, int] = {}
     low: dict[str, int] = {}
     on_stack: set[str] = set()
@@ -126,13 +125,13 @@ def find_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     for name in sorted(graph):
         if name not in index:
             connect(name)
-    cycles = []
-    for component in components:
-        first = component[0]
-        if len(component) == 1 and first not in graph.get(first, ()):
-            continue
-        cycles.append(_shortest_cycle(graph, first, set(component)))
-    return sorted(cycles)
+    return sorted(c for c in components if len(c) > 1 or c[0] in graph.get(c[0], ()))
+
+
+def find_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """One circle per circular component, as the module path [a, b, ..., a]: the shortest one through
+    the component's first module (breadth-first search, sorted, so the output is stable)."""
+    return [_shortest_cycle(graph, c[0], set(c)) for c in circular_components(graph)]
 
 
 def _shortest_cycle(graph: dict[str, set[str]], start: str, members: set[str]) -> list[str]:
@@ -171,8 +170,13 @@ def oversized_files(package_dir: Path = PACKAGE_DIR, limit: int = MAX_LINES) -> 
 
 # -- the guards -------------------------------------------------------------------------------------
 def test_the_package_has_no_import_circles():
-    cycles = find_cycles(import_graph())
-    assert not cycles, "import circles:\n" + "\n".join("  " + " -> ".join(c) for c in cycles)
+    graph = import_graph()
+    lines = []
+    for component, cycle in zip(circular_components(graph), find_cycles(graph)):
+        lines.append("  " + " -> ".join(cycle))
+        if len(component) > len(cycle) - 1:  # more circles among these modules
+            lines.append(f"    (one of the circles among {', '.join(component)})")
+    assert not lines, "import circles:\n" + "\n".join(lines)
 
 
 def test_no_file_in_the_package_is_over_the_line_limit():
@@ -226,3 +230,13 @@ def test_oversized_files_skips_the_kernels(tmp_path):
     package = _write_package(tmp_path, {"__init__.py": "", "big.py": "x = 1\n" * 421, "ok.py": "x = 1\n" * 420,
                                         "render/csrc/gen.py": "x = 1\n" * 900})
     assert oversized_files(package) == {"edgs/big.py": 421}
+
+
+def test_every_module_of_a_larger_circle_is_named(tmp_path):
+    package = _write_package(tmp_path, {
+        "__init__.py": "", "a.py": "import edgs.b\nimport edgs.c\n", "b.py": "import edgs.a\n",
+        "c.py": "def f():\n    import edgs.d\n", "d.py": "import edgs.a\n", "e.py": "import edgs.e\n"})
+    graph = import_graph(package)
+    assert graph["edgs.e"] == set()  # a module importing itself is no edge
+    assert circular_components(graph) == [["edgs.a", "edgs.b", "edgs.c", "edgs.d"]]
+    assert find_cycles(graph) == [["edgs.a", "edgs.b", "edgs.a"]]
