@@ -68,10 +68,10 @@ def load_run(path: str | Path, load_scene: bool = True) -> RunData:
         if not scene_path.is_absolute() and not scene_path.exists():
             scene_path = run_dir / scene_path
         if scene_path.exists():
-            from edgs.scene import load_scene
+            from edgs.scene import load_scene as load_scene_folder  # (load_scene is this function's flag)
 
-            scene = load_scene(scene_path, format=config.get("scene_format") or None,
-                               data_factor=config.get("data_factor"))
+            scene = load_scene_folder(scene_path, format=config.get("scene_format") or None,
+                                      data_factor=config.get("data_factor"))
             cameras = scene.train_cameras or scene.cameras
             background = np.asarray(scene.background, dtype=np.float64)
     if not cameras:
@@ -89,9 +89,12 @@ def run_background(spec, scene, default: np.ndarray) -> np.ndarray:
         return np.asarray(spec, dtype=np.float64).reshape(3)
     text = str(spec).strip().lower()
     if scene is not None:
-        from edgs.train.trainer import resolve_background
-
-        return np.asarray(resolve_background(text, scene), dtype=np.float64)
+        try:
+            from edgs.train.trainer import resolve_background
+        except ImportError:
+            resolve_background = None
+        if resolve_background is not None:
+            return np.asarray(resolve_background(text, scene), dtype=np.float64)
     named = {"black": np.zeros(3), "white": np.ones(3)}
     if text in named:
         return named[text]
