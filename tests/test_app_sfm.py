@@ -167,7 +167,7 @@ def test_known_poses_points_lie_on_the_true_surface(tmp_path, capsys):
     from edgs.cli import main
     from edgs.scene.loaders import load_scene
     from edgs.scene.synthetic import make_cameras
-    from edgs.scene.writers import write_colmap
+    from edgs.scene.formats.colmap import write_colmap
 
     world = textured_world()
     cameras = make_cameras(16, WIDTH, HEIGHT, seed=0)

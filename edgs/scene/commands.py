@@ -5,6 +5,8 @@ import argparse
 import json
 import sys
 
+from edgs.scene.formats import FORMATS
+
 
 def add_parser(subparsers) -> None:
     scene = subparsers.add_parser("scene", help="inspect scenes or generate a synthetic one")
@@ -13,7 +15,7 @@ def add_parser(subparsers) -> None:
 
     info = sub.add_parser("info", help="summarise a scene folder (COLMAP, NeRF-synthetic, transforms.json, LLFF)")
     info.add_argument("path", help="scene folder")
-    info.add_argument("--format", default=None, choices=["colmap", "blender", "transforms", "llff"], help="force a format (default: detect it from the folder's contents)")
+    info.add_argument("--format", default=None, choices=list(FORMATS), help="force a format (default: detect it from the folder's contents)")
     info.add_argument("--data-factor", type=int, default=None,
                       help="image downscale factor, using images_N/ when present (default: 1, or the largest "
                            "images_N/ of a COLMAP / LLFF scene without images/)")

@@ -30,11 +30,15 @@ import numba
 import numpy as np
 
 from edgs.errors import SceneError
-from edgs.scene import writers as _writers
-from edgs.scene.cameras import Camera, Normalization
-from edgs.scene.distortion import distort_normalized, undistort_normalized  # noqa: F401
+from edgs.io.files import write_json
+from edgs.scene.cameras import Camera, Normalization, look_at
+from edgs.scene.distortion import undistort_normalized
+from edgs.scene.formats import FORMATS
+from edgs.scene.formats.colmap import write_colmap
+from edgs.scene.formats.llff import write_llff
+from edgs.scene.formats.transforms import write_blender, write_transforms
 from edgs.scene.scene import Scene
-from edgs.scene.cameras import look_at  # noqa: F401  (re-exported)
+from edgs.scene.writers import camera_from_dict, camera_to_dict, save_npy_atomic
 
 _EPS = 1e-6
 
@@ -600,7 +604,7 @@ def write_scene(
     transforms_{train,test}.json + train/ test/ RGBA PNGs, with extra exact-intrinsics
     keys fl_x fl_y cx cy w h), transforms/ (nerfstudio transforms.json), llff/
     (poses_bounds.npy + images/, cropped so the principal point is centred: see
-    edgs.scene.writers.write_llff). Always: depth/<stem>.npy (float32 camera z of the
+    edgs.scene.formats.llff). Always: depth/<stem>.npy (float32 camera z of the
     pinhole views), cameras.json (the true cameras) and world.json (load_world).
 
     distortion=(k1, k2, p1, p2) renders the COLMAP and transforms images through an
@@ -612,15 +616,13 @@ def write_scene(
     world = make_world(seed)
     cameras = make_cameras(n_views, width, height, seed)
     train_ids, test_ids = every_nth_split(n_views, test_every)
-    unknown = set(formats) - set(_writers.FORMATS)
+    unknown = set(formats) - set(FORMATS)
     if unknown:
-        raise SceneError(f"unknown scene format(s) {sorted(unknown)}; choose from {list(_writers.FORMATS)}")
+        raise SceneError(f"unknown scene format(s) {sorted(unknown)}; choose from {list(FORMATS)}")
     renders = [world.render(c, supersample=supersample) for c in cameras]
     images = [r[0] for r in renders]
-    depth_dir = out / "depth"
-    depth_dir.mkdir(exist_ok=True)
     for cam, (_, depth) in zip(cameras, renders):
-        _writers.save_npy_atomic(depth_dir / (Path(cam.name).stem + ".npy"), depth)
+        save_npy_atomic(out / "depth" / (Path(cam.name).stem + ".npy"), depth)
     distorted_cams, distorted_images = cameras, images
     if distortion is not None:
         distorted_cams = [
@@ -630,14 +632,14 @@ def write_scene(
     points, colors, vis = sparse_points(world, cameras, n_points, seed)
     for fmt in formats:
         if fmt == "colmap":
-            _writers.write_colmap(out / "colmap", distorted_cams, distorted_images, points, colors, vis)
+            write_colmap(out / "colmap", distorted_cams, distorted_images, points, colors, vis)
         elif fmt == "blender":
-            _writers.write_blender(out / "blender", cameras, images, train_ids, test_ids)
+            write_blender(out / "blender", cameras, images, train_ids, test_ids)
         elif fmt == "transforms":
-            _writers.write_transforms(out / "transforms", distorted_cams, distorted_images, points, colors)
+            write_transforms(out / "transforms", distorted_cams, distorted_images, points, colors)
         elif fmt == "llff":
-            _writers.write_llff(out / "llff", cameras, images, renders, points, colors)
-    _writers.write_json_atomic(out / "cameras.json", {"cameras": [_writers.camera_to_dict(c) for c in cameras]})
+            write_llff(out / "llff", cameras, images, renders, points, colors)
+    write_json(out / "cameras.json", {"cameras": [camera_to_dict(c) for c in cameras]})
     meta = {
         "generator": "edgs.scene.synthetic",
         "seed": seed,
@@ -654,7 +656,7 @@ def write_scene(
         "bounds": [world.bounds[0].tolist(), world.bounds[1].tolist()],
         "object_bounds": [world.object_bounds[0].tolist(), world.object_bounds[1].tolist()],
     }
-    _writers.write_json_atomic(out / "world.json", meta)
+    write_json(out / "world.json", meta)
     return out
 
 
@@ -675,4 +677,4 @@ def load_true_cameras(out_dir) -> list[Camera]:
     path = Path(out_dir) / "cameras.json"
     if not path.is_file():
         raise SceneError(f"{path}: not found (not a generated scene folder?)")
-    return [_writers.camera_from_dict(d) for d in json.loads(path.read_text())["cameras"]]
+    return [camera_from_dict(d) for d in json.loads(path.read_text())["cameras"]]
