@@ -21,7 +21,8 @@ WIDTH, HEIGHT = 256, 192
 
 
 def textured_world(seed: int = 0, f_max: float = 40.0):
-    from edgs.scene.synthetic import SolidTexture, make_world
+    from edgs.scene.shapes import SolidTexture
+    from edgs.scene.synthetic import make_world
 
     world = make_world(seed)
     rng = np.random.default_rng(seed + 5)
@@ -110,7 +111,8 @@ def _video_cameras(n: int) -> list[Camera]:
     """A smooth 100-degree arc at 20 degrees elevation, like a hand-held walk around."""
     import math
 
-    from edgs.scene.synthetic import look_at, make_cameras
+    from edgs.scene.cameras import look_at
+    from edgs.scene.synthetic import make_cameras
 
     template = make_cameras(1, WIDTH, HEIGHT, seed=0, principal_offset_px=(0, 0))[0]
     cams = []

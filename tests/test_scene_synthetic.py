@@ -2,6 +2,7 @@
 import numpy as np
 import pytest
 
+from edgs.scene.raycast import first_hit, first_hit_reference
 from edgs.scene.synthetic import (
     generate_scene,
     load_true_cameras,
@@ -25,8 +26,8 @@ def test_numba_ray_cast_matches_numpy_reference(world):
     rng = np.random.default_rng(1)
     origins = rng.uniform(-4, 4, (5000, 3)) * [1, 1, 0.6] + [0, 0, 1]  # inside the room, some inside objects
     directions = rng.normal(size=(5000, 3)) * rng.uniform(0.1, 3.0, (5000, 1))  # not unit on purpose
-    t_fast, obj_fast, _ = world._first_hit(origins, directions)
-    t_ref, obj_ref = world._first_hit_numpy(origins, directions)
+    t_fast, obj_fast, _ = first_hit(world.objects, origins, directions)
+    t_ref, obj_ref = first_hit_reference(world.objects, origins, directions)
     assert np.isfinite(t_fast).all()  # the room encloses every ray
     np.testing.assert_allclose(t_fast, t_ref, rtol=1e-10, atol=1e-10)
     assert np.mean(obj_fast == obj_ref) > 0.999  # ties only at object contacts (none here)

@@ -7,7 +7,8 @@ depend on the viewing direction. The texture is a multi-scale sum of random-phas
 sinusoids along random directions, phase-warped by a low-frequency field, so it is
 colourful and non-repeating (dense matchers can lock onto it).
 
-Everything is deterministic from a seed and ray-cast analytically with numpy:
+Everything is deterministic from a seed and ray-cast analytically (edgs.scene.raycast; the
+primitives and the texture are in edgs.scene.shapes):
 
     world = make_world(seed=0)
     cameras = make_cameras(n_views=40, width=256, height=192, seed=0)
@@ -26,194 +27,19 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numba
 import numpy as np
 
 from edgs.errors import SceneError
 from edgs.io.files import write_json
 from edgs.scene.cameras import Camera, Normalization, look_at
-from edgs.scene.distortion import undistort_normalized
 from edgs.scene.formats import FORMATS
 from edgs.scene.formats.colmap import write_colmap
 from edgs.scene.formats.llff import write_llff
 from edgs.scene.formats.transforms import write_blender, write_transforms
+from edgs.scene.raycast import first_hit, render_world
 from edgs.scene.scene import Scene
+from edgs.scene.shapes import Box, SolidTexture, Sphere, random_rotation
 from edgs.scene.writers import camera_from_dict, camera_to_dict, save_npy_atomic
-
-_EPS = 1e-6
-
-
-# -- texture --------------------------------------------------------------------------
-@dataclass
-class SolidTexture:
-    """Colour as a function of the 3D surface point (view independent).
-
-    colour(p) = base + 0.5 * tanh(sum_k A_k * sin(2 pi f_k d_k . p + phi_k + kappa_k w(p)))
-    with a low-frequency warp w(p) = sum_j sin(2 pi g_j e_j . p + psi_j).
-    """
-
-    directions: np.ndarray  # (K, 3) unit
-    frequencies: np.ndarray  # (K,) cycles per world unit
-    phases: np.ndarray  # (K,)
-    warp_gain: np.ndarray  # (K,)
-    mixing: np.ndarray  # (K, 3) colour weights per sinusoid
-    base: np.ndarray  # (3,)
-    warp_directions: np.ndarray  # (J, 3)
-    warp_frequencies: np.ndarray  # (J,)
-    warp_phases: np.ndarray  # (J,)
-
-    @classmethod
-    def random(cls, rng: np.random.Generator, n_terms: int = 24, f_min: float = 0.6, f_max: float = 9.0) -> "SolidTexture":
-        def unit(n):
-            v = rng.normal(size=(n, 3))
-            return v / np.linalg.norm(v, axis=1, keepdims=True)
-
-        freqs = np.exp(rng.uniform(math.log(f_min), math.log(f_max), n_terms))
-        amplitude = 1.6 / np.sqrt(n_terms) * (freqs / f_min) ** -0.25
-        mixing = rng.normal(size=(n_terms, 3)) * amplitude[:, None]
-        n_warp = 4
-        return cls(
-            directions=unit(n_terms),
-            frequencies=freqs,
-            phases=rng.uniform(0, 2 * np.pi, n_terms),
-            warp_gain=rng.uniform(0.0, 2.5, n_terms),
-            mixing=mixing,
-            base=rng.uniform(0.25, 0.75, 3),
-            warp_directions=unit(n_warp),
-            warp_frequencies=rng.uniform(0.2, 0.8, n_warp),
-            warp_phases=rng.uniform(0, 2 * np.pi, n_warp),
-        )
-
-    def __call__(self, points: np.ndarray) -> np.ndarray:
-        """(M, 3) world points -> (M, 3) float64 RGB in [0, 1].
-
-        The sinusoid sum runs in float32 (5x faster; colours change by < 1e-5).
-        """
-        p = np.asarray(points, dtype=np.float64)
-        warp = np.sin(2 * np.pi * (p @ self.warp_directions.T) * self.warp_frequencies + self.warp_phases).sum(1)
-        waves = (self.directions * (2 * np.pi * self.frequencies)[:, None]).T.astype(np.float32)
-        arg = p.astype(np.float32) @ waves
-        arg += self.phases.astype(np.float32)
-        arg += warp.astype(np.float32)[:, None] * self.warp_gain.astype(np.float32)
-        np.sin(arg, out=arg)
-        value = arg @ self.mixing.astype(np.float32)
-        return np.clip(self.base + 0.5 * np.tanh(value.astype(np.float64)), 0.0, 1.0)
-
-
-# -- primitives -------------------------------------------------------------------------
-@dataclass
-class Sphere:
-    center: np.ndarray
-    radius: float
-
-    def intersect(self, origins, directions):
-        """Nearest t > eps along unit directions (inf if missed) and outward normals."""
-        oc = origins - self.center
-        b = np.einsum("ij,ij->i", oc, directions)
-        c = np.einsum("ij,ij->i", oc, oc) - self.radius**2
-        disc = b * b - c
-        ok = disc >= 0
-        root = np.sqrt(np.where(ok, disc, 0.0))
-        t_near, t_far = -b - root, -b + root
-        t = np.where(t_near > _EPS, t_near, t_far)
-        t = np.where(ok & (t > _EPS), t, np.inf)
-        return t
-
-    def normal(self, points):
-        n = points - self.center
-        return n / np.linalg.norm(n, axis=1, keepdims=True)
-
-    def distance(self, points):
-        return np.abs(np.linalg.norm(points - self.center, axis=1) - self.radius)
-
-    def area(self):
-        return 4 * np.pi * self.radius**2
-
-    def sample(self, n, rng):
-        v = rng.normal(size=(n, 3))
-        v /= np.linalg.norm(v, axis=1, keepdims=True)
-        return self.center + self.radius * v
-
-    def bounds(self):
-        return self.center - self.radius, self.center + self.radius
-
-
-@dataclass
-class Box:
-    """Oriented box: points x = center + rotation @ local, |local_i| <= half_size_i.
-
-    inside=True makes it a room: rays from inside hit its walls, normals point inwards.
-    """
-
-    center: np.ndarray
-    half_size: np.ndarray
-    rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
-    inside: bool = False
-
-    def _local(self, points):
-        return (points - self.center) @ self.rotation
-
-    def intersect(self, origins, directions):
-        o = self._local(origins)
-        d = directions @ self.rotation
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv = 1.0 / d
-            t1 = (-self.half_size - o) * inv
-            t2 = (self.half_size - o) * inv
-        t1 = np.where(np.isnan(t1), -np.inf, t1)
-        t2 = np.where(np.isnan(t2), np.inf, t2)
-        t_enter = np.minimum(t1, t2).max(1)
-        t_exit = np.maximum(t1, t2).min(1)
-        ok = t_enter <= t_exit
-        t = np.where(t_enter > _EPS, t_enter, t_exit)
-        return np.where(ok & (t > _EPS), t, np.inf)
-
-    def normal(self, points):
-        q = self._local(points) / self.half_size
-        axis = np.abs(q).argmax(1)
-        n_local = np.zeros_like(q)
-        n_local[np.arange(len(q)), axis] = np.sign(q[np.arange(len(q)), axis])
-        n = n_local @ self.rotation.T
-        return -n if self.inside else n
-
-    def distance(self, points):
-        q = np.abs(self._local(points)) - self.half_size
-        outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)
-        inside = np.minimum(q.max(1), 0.0)
-        return np.abs(outside + inside)
-
-    def _face_areas(self):
-        a, b, c = 2 * self.half_size
-        return np.array([b * c, b * c, a * c, a * c, a * b, a * b])
-
-    def area(self):
-        return float(self._face_areas().sum())
-
-    def sample(self, n, rng):
-        areas = self._face_areas()
-        face = rng.choice(6, size=n, p=areas / areas.sum())
-        local = rng.uniform(-1, 1, size=(n, 3)) * self.half_size
-        axis = face // 2
-        sign = np.where(face % 2 == 0, -1.0, 1.0)
-        local[np.arange(n), axis] = sign * self.half_size[axis]
-        return self.center + local @ self.rotation.T
-
-    def bounds(self):
-        corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * self.half_size
-        world = self.center + corners @ self.rotation.T
-        return world.min(0), world.max(0)
-
-
-def _random_rotation(rng: np.random.Generator) -> np.ndarray:
-    q = rng.normal(size=4)
-    w, x, y, z = q / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 # -- world ------------------------------------------------------------------------------
@@ -258,46 +84,12 @@ class SyntheticWorld:
         Returns t (N,) (inf where missed), rgb (N, 3) float64 in [0, 1] (0 where missed),
         hit (N,) bool.
         """
-        t, obj, points = self._first_hit(origins, directions)
+        t, obj, points = first_hit(self.objects, origins, directions)
         hit = np.isfinite(t)
         rgb = np.zeros((len(t), 3))
         if hit.any():
             rgb[hit] = self.surface_color(points[hit], obj[hit])
         return t, rgb, hit
-
-    def _first_hit(self, origins, directions):
-        """t along `directions` (inf if missed), object index (N,) and hit points (N, 3)."""
-        origins = np.ascontiguousarray(np.broadcast_to(np.asarray(origins, dtype=np.float64).reshape(-1, 3), np.shape(directions)))
-        directions = np.ascontiguousarray(np.asarray(directions, dtype=np.float64).reshape(-1, 3))
-        kinds, params = self._packed()
-        t, obj = _first_hit_kernel(origins, directions, kinds, params)
-        points = origins + directions * np.where(np.isfinite(t), t, 0.0)[:, None]
-        return t, obj, points
-
-    def _packed(self):
-        """Objects as (kinds (O,) int64, params (O, 16) float64) for the numba kernel."""
-        kinds = np.zeros(len(self.objects), dtype=np.int64)
-        params = np.zeros((len(self.objects), 16))
-        for k, o in enumerate(self.objects):
-            if isinstance(o, Sphere):
-                params[k, :3], params[k, 3] = o.center, o.radius
-            else:
-                kinds[k] = 2 if o.inside else 1
-                params[k, :3], params[k, 3:6], params[k, 6:15] = o.center, o.half_size, o.rotation.ravel()
-        return kinds, params
-
-    def _first_hit_numpy(self, origins, directions):
-        """Slow reference of _first_hit (numpy, per-object), used by the tests."""
-        origins = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
-        directions = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
-        norm = np.linalg.norm(directions, axis=1)
-        unit = directions / np.where(norm > 0, norm, 1.0)[:, None]
-        ts = np.stack([o.intersect(origins, unit) for o in self.objects], axis=1)
-        obj = ts.argmin(1)
-        t_unit = ts[np.arange(len(ts)), obj]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            t = np.where(norm > 0, t_unit / norm, np.inf)
-        return t, obj
 
     def surface_color(self, points: np.ndarray, object_ids: np.ndarray) -> np.ndarray:
         """Shaded colour (M, 3) of points lying on object `object_ids` (M,)."""
@@ -342,127 +134,18 @@ class SyntheticWorld:
         if inside.any():
             c = camera.center
             d = points[inside] - c
-            t, _, _ = self._first_hit(np.broadcast_to(c, d.shape), d)
+            t, _, _ = first_hit(self.objects, np.broadcast_to(c, d.shape), d)
             out[inside] = t > 1.0 - tolerance
         return out
 
     # -- rendering --------------------------------------------------------------------
-    def camera_rays(self, camera: Camera, offsets=((0.5, 0.5),)) -> tuple[np.ndarray, np.ndarray]:
-        """World ray directions for every pixel and sub-pixel offset.
-
-        Returns (S, H*W, 3) directions scaled so that their camera-space z is 1 (so
-        t = depth), and the camera centre (3,). Distorted cameras ("opencv",
-        "fisheye") are handled by undistorting the pixel coordinates exactly.
-        """
-        v, u = np.mgrid[0 : camera.height, 0 : camera.width]
-        dirs = []
-        for du, dv in offsets:
-            x = (u.ravel() + du - camera.cx) / camera.fx
-            y = (v.ravel() + dv - camera.cy) / camera.fy
-            if camera.distortion_model != "none":
-                x, y = undistort_normalized(x, y, camera.distortion_model, camera.distortion)
-            d_cam = np.stack([x, y, np.ones_like(x)], axis=1)
-            dirs.append(d_cam @ camera.world_to_camera[:3, :3])  # R^T d_cam
-        return np.stack(dirs), camera.center
-
     def render(self, camera: Camera, supersample: int = 2, chunk: int = 1 << 17) -> tuple[np.ndarray, np.ndarray]:
         """Render rgb float32 (H, W, 3) in [0, 1] and depth float32 (H, W) (camera-space z).
 
         Colour is the mean of supersample x supersample sub-pixel rays; depth is from the
-        ray through the pixel centre (u + 0.5, v + 0.5).
+        ray through the pixel centre (u + 0.5, v + 0.5). See edgs.scene.raycast.render_world.
         """
-        s = max(int(supersample), 1)
-        offsets = [((i + 0.5) / s, (j + 0.5) / s) for j in range(s) for i in range(s)]
-        centre_dirs, origin = self.camera_rays(camera)
-        depth = self._cast_depth(origin, centre_dirs[0], chunk)
-        rgb = np.zeros((camera.height * camera.width, 3))
-        if s == 1:
-            rgb = self._cast_rgb(origin, centre_dirs[0], chunk)
-        else:
-            sub_dirs, _ = self.camera_rays(camera, offsets)
-            for d in sub_dirs:
-                rgb += self._cast_rgb(origin, d, chunk)
-            rgb /= len(sub_dirs)
-        shape = (camera.height, camera.width)
-        return rgb.reshape(*shape, 3).astype(np.float32), depth.reshape(shape).astype(np.float32)
-
-    def _cast_rgb(self, origin, dirs, chunk):
-        out = np.empty((len(dirs), 3))
-        for i in range(0, len(dirs), chunk):
-            d = dirs[i : i + chunk]
-            out[i : i + chunk] = self.raycast(np.broadcast_to(origin, d.shape), d)[1]
-        return out
-
-    def _cast_depth(self, origin, dirs, chunk):
-        out = np.empty(len(dirs))
-        for i in range(0, len(dirs), chunk):
-            d = dirs[i : i + chunk]
-            out[i : i + chunk] = self._first_hit(np.broadcast_to(origin, d.shape), d)[0]
-        return out
-
-
-@numba.njit(cache=True)
-def _first_hit_kernel(origins, directions, kinds, params):
-    """Per ray, the nearest positive hit over all objects (see Sphere/Box.intersect)."""
-    n = origins.shape[0]
-    t_out = np.full(n, np.inf)
-    obj_out = np.zeros(n, dtype=np.int64)
-    o_loc = np.empty(3)
-    d_loc = np.empty(3)
-    for i in range(n):
-        dn = math.sqrt(directions[i, 0] ** 2 + directions[i, 1] ** 2 + directions[i, 2] ** 2)
-        if dn == 0.0:
-            continue
-        best = np.inf
-        best_k = 0
-        for k in range(kinds.shape[0]):
-            p = params[k]
-            if kinds[k] == 0:  # sphere
-                b = 0.0
-                c = -p[3] * p[3]
-                for a in range(3):
-                    oc = origins[i, a] - p[a]
-                    b += oc * directions[i, a] / dn
-                    c += oc * oc
-                disc = b * b - c
-                if disc < 0.0:
-                    continue
-                root = math.sqrt(disc)
-                t = -b - root
-                if t <= _EPS:
-                    t = -b + root
-                if t <= _EPS:
-                    continue
-            else:  # oriented box; local = R^T (x - c)
-                for a in range(3):
-                    o_loc[a] = 0.0
-                    d_loc[a] = 0.0
-                    for b_ in range(3):
-                        o_loc[a] += (origins[i, b_] - p[b_]) * p[6 + 3 * b_ + a]
-                        d_loc[a] += directions[i, b_] / dn * p[6 + 3 * b_ + a]
-                t_enter = -np.inf
-                t_exit = np.inf
-                for a in range(3):
-                    h = p[3 + a]
-                    if d_loc[a] == 0.0:
-                        if o_loc[a] < -h or o_loc[a] > h:
-                            t_enter = np.inf
-                        continue
-                    t1 = (-h - o_loc[a]) / d_loc[a]
-                    t2 = (h - o_loc[a]) / d_loc[a]
-                    t_enter = max(t_enter, min(t1, t2))
-                    t_exit = min(t_exit, max(t1, t2))
-                if t_enter > t_exit:
-                    continue
-                t = t_enter if t_enter > _EPS else t_exit
-                if t <= _EPS:
-                    continue
-            if t < best:
-                best = t
-                best_k = k
-        t_out[i] = best / dn
-        obj_out[i] = best_k
-    return t_out, obj_out
+        return render_world(self, camera, supersample, chunk)
 
 
 def make_world(seed: int = 0, n_spheres: int = 3, n_boxes: int = 2, room_half_size=(5.0, 5.0, 3.5)) -> SyntheticWorld:
@@ -488,7 +171,7 @@ def make_world(seed: int = 0, n_spheres: int = 3, n_boxes: int = 2, room_half_si
             objects.append(Sphere(center=center, radius=size))
         else:
             half = size * rng.uniform(0.6, 1.0, 3)
-            objects.append(Box(center=center, half_size=half, rotation=_random_rotation(rng)))
+            objects.append(Box(center=center, half_size=half, rotation=random_rotation(rng)))
     room_half = np.asarray(room_half_size, dtype=np.float64)
     objects.append(Box(center=np.array([0.0, 0.0, 1.0]), half_size=room_half, inside=True))
     textures = [SolidTexture.random(rng) for _ in objects[:-1]]
@@ -496,8 +179,6 @@ def make_world(seed: int = 0, n_spheres: int = 3, n_boxes: int = 2, room_half_si
     light = np.array([0.4, 0.3, 0.85])
     params = {"n_spheres": n_spheres, "n_boxes": n_boxes, "room_half_size": [float(x) for x in room_half]}
     return SyntheticWorld(objects=objects, textures=textures, light=light / np.linalg.norm(light), seed=seed, params=params)
-
-
 
 
 def make_cameras(
