@@ -19,16 +19,30 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import tempfile
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 
 from edgs.errors import SceneError
+from edgs.io.files import atomic_folder, write_text
+from edgs.scene.sfm_pycolmap import (
+    choose_matcher,
+    extract_features,
+    extraction_options,
+    incremental_mapping,
+    known_reconstruction,
+    match,
+    pipeline_options,
+    progress,
+    quiet_pycolmap,
+    reconstruction_stats,
+)
 
-IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")  # what SfM reads (any case)
 
 
 @dataclass
@@ -112,7 +126,7 @@ class SfmReport:
         return "\n".join(lines)
 
     def write(self, path: Path) -> None:
-        _write_text_atomic(path, json.dumps(asdict(self), indent=2))
+        write_text(path, json.dumps(asdict(self), indent=2))
 
 
 # ----------------------------------------------------------------------------- inputs
@@ -148,85 +162,6 @@ def check_images(folder: Path, names: list[str]) -> list[tuple[int, int]]:
     return sizes
 
 
-# ----------------------------------------------------------------------------- pycolmap helpers
-def _pycolmap():
-    import pycolmap
-
-    return pycolmap
-
-
-def _extraction_options(config: SfmConfig):
-    pycolmap = _pycolmap()
-    options = pycolmap.FeatureExtractionOptions()
-    options.max_image_size = int(config.max_image_size)
-    options.num_threads = int(config.num_threads)
-    options.use_gpu = False
-    options.sift.max_num_features = int(config.max_num_features)
-    options.sift.domain_size_pooling = bool(config.domain_size_pooling)
-    options.sift.peak_threshold = float(config.peak_threshold)
-    if config.domain_size_pooling:  # COLMAP: DSP needs the upright, non-affine detector
-        options.sift.estimate_affine_shape = False
-    return options
-
-
-def _matching_options(config: SfmConfig):
-    pycolmap = _pycolmap()
-    options = pycolmap.FeatureMatchingOptions()
-    options.num_threads = int(config.num_threads)
-    options.use_gpu = False
-    verification = pycolmap.TwoViewGeometryOptions()
-    verification.ransac.random_seed = int(config.seed)
-    return options, verification
-
-
-def _match(database: Path, config: SfmConfig, matcher: str) -> None:
-    pycolmap = _pycolmap()
-    matching, verification = _matching_options(config)
-    if matcher == "sequential":
-        pairing = pycolmap.SequentialPairingOptions()
-        pairing.overlap = int(config.sequential_overlap)
-        pairing.loop_detection = False  # needs a vocabulary tree file
-        pycolmap.match_sequential(
-            database, matching_options=matching, pairing_options=pairing,
-            verification_options=verification, device=pycolmap.Device.cpu,
-        )
-    else:
-        pycolmap.match_exhaustive(
-            database, matching_options=matching, verification_options=verification, device=pycolmap.Device.cpu
-        )
-
-
-def _choose_matcher(config: SfmConfig, n_images: int, ordered: bool) -> str:
-    if config.matcher in ("exhaustive", "sequential"):
-        return config.matcher
-    if config.matcher != "auto":
-        raise SceneError(f"unknown matcher '{config.matcher}' (auto, exhaustive, sequential)")
-    # unordered photos need every pair (COLMAP's vocabulary-tree matcher needs a tree file);
-    # frames of one video only overlap their neighbours
-    return "sequential" if ordered and n_images > config.exhaustive_max_images else "exhaustive"
-
-
-def _quiet_pycolmap() -> None:
-    """pycolmap logs every step at INFO through glog; keep warnings and errors only."""
-    pycolmap = _pycolmap()
-    try:
-        pycolmap.logging.minloglevel = 1  # WARNING
-    except Exception:  # older/newer bindings without the attribute: keep their default
-        pass
-
-
-def reconstruction_stats(reconstruction) -> dict:
-    """Registered image names, mean reprojection error (px), points and track length."""
-    names = sorted(reconstruction.images[i].name for i in reconstruction.reg_image_ids())
-    n_points = reconstruction.num_points3D()
-    return {
-        "registered": names,
-        "mean_reprojection_error_px": float(reconstruction.compute_mean_reprojection_error()) if n_points else float("nan"),
-        "num_points3d": int(n_points),
-        "mean_track_length": float(reconstruction.compute_mean_track_length()) if n_points else 0.0,
-    }
-
-
 # ----------------------------------------------------------------------------- SfM from images
 def run_sfm(
     image_dir: str | Path,
@@ -250,7 +185,8 @@ def run_sfm(
     Raises:
         SceneError: no/unreadable images, fewer than `config.min_registered` registered.
     """
-    pycolmap = _pycolmap()
+    import pycolmap
+
     config = config or SfmConfig()
     image_dir, out_dir = Path(image_dir), Path(out_dir)
     start = time.perf_counter()
@@ -261,44 +197,22 @@ def run_sfm(
         raise SceneError(
             f"{where}: {len(names)} image(s); SfM needs at least {max(2, config.min_registered)} overlapping photos"
         )
-    matcher = _choose_matcher(config, len(names), ordered)
-    _quiet_pycolmap()
-    with _staging(out_dir) as stage:
+    matcher = choose_matcher(config, len(names), ordered)
+    quiet_pycolmap()
+    with _output_folder(out_dir) as stage:
         work = stage / "_work"
         work.mkdir()
         database = work / "database.db"
-        reader = pycolmap.ImageReaderOptions()
-        reader.camera_model = config.camera_model
-        reader.camera_params = config.camera_params
-        same_size = len(set(sizes)) == 1
-        camera_mode = pycolmap.CameraMode.SINGLE if (config.single_camera and same_size) else pycolmap.CameraMode.AUTO
-        pycolmap.set_random_seed(int(config.seed))
-        _progress(f"SIFT features on {len(names)} images")
-        pycolmap.extract_features(
-            database, image_dir, image_names=names, camera_mode=camera_mode, reader_options=reader,
-            extraction_options=_extraction_options(config), device=pycolmap.Device.cpu,
-        )
-        _progress(f"{matcher} matching")
-        _match(database, config, matcher)
-        _progress("incremental mapping")
-        options = _pipeline_options(config)
-        options.min_model_size = min(options.min_model_size, max(2, config.min_registered))
-        options.ba_refine_principal_point = bool(config.refine_principal_point)
-        options.ba_refine_focal_length = bool(config.refine_intrinsics)
-        options.ba_refine_extra_params = bool(config.refine_intrinsics)
-        models = pycolmap.incremental_mapping(database, image_dir, work / "sparse", options=options)
-        best = max(models.values(), key=lambda r: r.num_reg_images(), default=None)
-        n_reg = 0 if best is None else best.num_reg_images()
-        if n_reg < config.min_registered:
-            raise SceneError(
-                f"{where}: SfM registered {n_reg} of {len(names)} images (need {config.min_registered}); "
-                "the photos may overlap too little, lack texture, or be too few"
-            )
+        extract_features(database, image_dir, names, sizes, config)
+        progress(f"{matcher} matching")
+        match(database, config, matcher)
+        best = incremental_mapping(database, image_dir, work / "sparse", config, where, len(names))
+        n_reg = best.num_reg_images()
         model_dir = work / "model"
         model_dir.mkdir()
         best.write(model_dir)
         stats = reconstruction_stats(best)
-        _progress("undistorting images")
+        progress("undistorting images")
         pycolmap.undistort_images(stage, model_dir, image_dir, output_type="COLMAP")
         _arrange_undistorted(stage)
         shutil.rmtree(work)
@@ -311,7 +225,7 @@ def run_sfm(
         )
         report.write(stage / "sfm_report.json")
         if video_info is not None:
-            _write_text_atomic(stage / "video_frames.json", json.dumps(video_info))
+            write_text(stage / "video_frames.json", json.dumps(video_info))
     return report
 
 
@@ -344,9 +258,8 @@ def triangulate_known_poses(
     Args:
         scene: an edgs Scene (any format load_scene reads), in its own world frame.
     """
-    import imageio.v2 as imageio
+    import pycolmap
 
-    pycolmap = _pycolmap()
     config = config or SfmConfig()
     out_dir = Path(out_dir)
     start = time.perf_counter()
@@ -356,32 +269,27 @@ def triangulate_known_poses(
     names = [_png_name(c.name) for c in cameras]
     if len(set(names)) != len(names):
         raise SceneError(f"{scene.root}: image names are not unique after conversion to .png")
-    matcher = _choose_matcher(config, len(names), ordered=False)
-    _quiet_pycolmap()
-    with _staging(out_dir) as stage:
+    matcher = choose_matcher(config, len(names), ordered=False)
+    quiet_pycolmap()
+    with _output_folder(out_dir) as stage:
         image_dir = stage / "images"
-        for index, (camera, name) in enumerate(zip(cameras, names)):
-            if camera.distortion_model != "none":
-                raise SceneError(f"{camera.image_path}: camera '{camera.name}' is distorted; undistort it first")
-            rgb = np.clip(scene.image(index) * 255.0 + 0.5, 0, 255).astype(np.uint8)
-            (image_dir / name).parent.mkdir(parents=True, exist_ok=True)
-            imageio.imwrite(image_dir / name, rgb)
+        _write_scene_images(scene, names, image_dir)
         work = stage / "_work"
         work.mkdir()
         database = work / "database.db"
         reader = pycolmap.ImageReaderOptions()
         reader.camera_model = "PINHOLE"
         pycolmap.set_random_seed(int(config.seed))
-        _progress(f"SIFT features on {len(names)} images")
+        progress(f"SIFT features on {len(names)} images")
         pycolmap.extract_features(
             database, image_dir, image_names=names, camera_mode=pycolmap.CameraMode.PER_IMAGE,
-            reader_options=reader, extraction_options=_extraction_options(config), device=pycolmap.Device.cpu,
+            reader_options=reader, extraction_options=extraction_options(config), device=pycolmap.Device.cpu,
         )
-        reconstruction = _known_reconstruction(database, cameras, names)
-        _progress(f"{matcher} matching")
-        _match(database, config, matcher)
-        _progress("triangulating with fixed poses")
-        options = _pipeline_options(config)
+        reconstruction = known_reconstruction(database, cameras, names)
+        progress(f"{matcher} matching")
+        match(database, config, matcher)
+        progress("triangulating with fixed poses")
+        options = pipeline_options(config)
         result = pycolmap.triangulate_points(
             reconstruction, database, image_dir, work / "triangulated", clear_points=True,
             options=options, refine_intrinsics=False,
@@ -402,102 +310,57 @@ def triangulate_known_poses(
             unregistered=sorted(set(names) - seen),
         )
         report.write(stage / "sfm_report.json")
-        _write_text_atomic(stage / "split.json", json.dumps(
+        write_text(stage / "split.json", json.dumps(
             {"train": [names[i] for i in scene.train_ids], "test": [names[i] for i in scene.test_ids]}, indent=1))
     return report
 
 
-def _pipeline_options(config):
-    """pycolmap incremental-pipeline options with this run's threads and seed."""
-    import pycolmap
+def _write_scene_images(scene, names: list[str], image_dir: Path) -> None:
+    """Every camera's image as the Scene decodes it, as 8-bit PNG image_dir/<name>; distorted cameras are an error."""
+    import imageio.v2 as imageio
 
-    options = pycolmap.IncrementalPipelineOptions()
-    options.num_threads = int(config.num_threads)
-    options.random_seed = int(config.seed)
-    return options
+    for index, (camera, name) in enumerate(zip(scene.cameras, names)):
+        if camera.distortion_model != "none":
+            raise SceneError(f"{camera.image_path}: camera '{camera.name}' is distorted; undistort it first")
+        rgb = np.clip(scene.image(index) * 255.0 + 0.5, 0, 255).astype(np.uint8)
+        (image_dir / name).parent.mkdir(parents=True, exist_ok=True)
+        imageio.imwrite(image_dir / name, rgb)
 
 
 def _png_name(name: str) -> str:
+    """The image name with its image extension (any case) replaced by .png."""
     stem = name[: -len(Path(name).suffix)] if Path(name).suffix.lower() in IMAGE_EXTENSIONS else name
     return stem + ".png"
 
 
-def _known_reconstruction(database: Path, cameras, names: list[str]):
-    """A Reconstruction with the known cameras and poses under the database's ids."""
-    pycolmap = _pycolmap()
-    db = pycolmap.Database.open(str(database)) if hasattr(pycolmap.Database, "open") else pycolmap.Database(str(database))
-    try:
-        by_name = {image.name: image for image in db.read_all_images()}
-        reconstruction = pycolmap.Reconstruction()
-        for camera, name in zip(cameras, names):
-            if name not in by_name:
-                raise SceneError(f"{camera.image_path}: pycolmap did not import this image")
-            db_image = by_name[name]
-            db_camera = db.read_camera(db_image.camera_id)
-            db_camera.width, db_camera.height = camera.width, camera.height
-            db_camera.params = [camera.fx, camera.fy, camera.cx, camera.cy]
-            db_camera.has_prior_focal_length = True
-            db.update_camera(db_camera)
-            reconstruction.add_camera_with_trivial_rig(db_camera)
-            image = pycolmap.Image(name=name, camera_id=db_image.camera_id, image_id=db_image.image_id)
-            w2c = camera.world_to_camera
-            pose = pycolmap.Rigid3d(pycolmap.Rotation3d(w2c[:3, :3]), w2c[:3, 3])
-            reconstruction.add_image_with_trivial_frame(image, pose)
-    finally:
-        db.close()
-    return reconstruction
-
-
 # ----------------------------------------------------------------------------- files
-class _staging:
-    """Context manager: build a folder under a temporary sibling name, rename on success.
+def _earlier_sfm_output(folder: Path) -> bool:
+    """A folder edgs SfM wrote (it holds sfm_report.json): safe to replace."""
+    return (folder / "sfm_report.json").exists()
 
-    An existing target is replaced only when it is an earlier edgs SfM output (it holds
-    sfm_report.json) or empty; anything else is an error, so user data is never deleted.
+
+@contextmanager
+def _output_folder(target: Path) -> Iterator[Path]:
+    """A staging folder that becomes `target` when the block succeeds (edgs.io.files.atomic_folder).
+
+    An existing target is replaced only when it is an earlier edgs SfM output or empty; anything
+    else is a SceneError before any work, so user data is never deleted.
     """
-
-    def __init__(self, target: Path):
-        self.target = Path(target)
-
-    def __enter__(self) -> Path:
-        if self.target.exists():
-            if not self.target.is_dir():
-                raise SceneError(f"{self.target}: output exists and is not a folder")
-            if any(self.target.iterdir()) and not (self.target / "sfm_report.json").exists():
-                raise SceneError(f"{self.target}: output folder exists and is not an edgs SfM scene; choose another --out")
-        self.target.parent.mkdir(parents=True, exist_ok=True)
-        self.stage = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.tmp-", dir=self.target.parent))
-        return self.stage
-
-    def __exit__(self, exc_type, exc, tb) -> bool:
-        if exc_type is not None:
-            shutil.rmtree(self.stage, ignore_errors=True)
-            return False
-        if self.target.exists():
-            old = self.target.with_name(f".{self.target.name}.old-{os.getpid()}")
-            os.replace(self.target, old)
-            os.replace(self.stage, self.target)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(self.stage, self.target)
-        return False
+    target = Path(target)
+    if target.exists():
+        if not target.is_dir():
+            raise SceneError(f"{target}: output exists and is not a folder")
+        if any(target.iterdir()) and not _earlier_sfm_output(target):
+            raise SceneError(f"{target}: output folder exists and is not an edgs SfM scene; choose another --out")
+    with atomic_folder(target, may_replace=_earlier_sfm_output) as stage:
+        yield stage
 
 
 def _temp_parent(out_dir: str | Path) -> str:
+    """The (created) parent folder of out_dir, for temporary files next to the output (edgs.app.video)."""
     parent = Path(out_dir).absolute().parent
     parent.mkdir(parents=True, exist_ok=True)
     return str(parent)
-
-
-def _write_text_atomic(path: Path, text: str) -> None:
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-def _progress(message: str) -> None:
-    print(f"[sfm] {message}", flush=True)
 
 
 # ----------------------------------------------------------------------------- evaluation
