@@ -90,12 +90,9 @@ def run_background(spec, scene, default: np.ndarray) -> np.ndarray:
         return np.asarray(spec, dtype=np.float64).reshape(3)
     text = str(spec).strip().lower()
     if scene is not None:
-        try:
-            from edgs.train.trainer import resolve_background
-        except ImportError:
-            resolve_background = None
-        if resolve_background is not None:
-            return np.asarray(resolve_background(text, scene), dtype=np.float64)
+        from edgs.scene.scene import resolve_background
+
+        return np.asarray(resolve_background(text, scene), dtype=np.float64)
     named = {"black": np.zeros(3), "white": np.ones(3)}
     if text in named:
         return named[text]

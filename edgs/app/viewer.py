@@ -35,6 +35,7 @@ import numpy as np
 
 from edgs.errors import EdgsError
 from edgs.gaussians import SH_C0
+from edgs.rotations import quat_to_rotmat
 
 RENDER_MODES = ("splats", "server")
 
@@ -57,9 +58,7 @@ def splat_arrays(gaussians, max_splats: int | None = None, seed: int = 0) -> dic
             gen = torch.Generator().manual_seed(seed)
             index = torch.randperm(n, generator=gen)[:max_splats].sort().values
         pick = (lambda t: t) if index is None else (lambda t: t[index])
-        quats = pick(g.quats).double()
-        quats = quats / quats.norm(dim=1, keepdim=True).clamp_min(1e-12)
-        rotations = _quat_to_matrix(quats)
+        rotations = quat_to_rotmat(pick(g.quats).double())
         variances = torch.exp(2.0 * pick(g.log_scales).double())
         covariances = rotations @ torch.diag_embed(variances) @ rotations.transpose(1, 2)
         rgbs = (pick(g.sh0)[:, 0, :].double() * SH_C0 + 0.5).clamp(0.0, 1.0)
@@ -85,21 +84,6 @@ def as_gaussians(value):
         )
     except (KeyError, TypeError) as exc:
         raise EdgsError(f"viewer: cannot show {type(value).__name__} (expected Gaussians or trainer params)") from exc
-
-
-def _quat_to_matrix(q):
-    """(N, 4) unit wxyz quaternions -> (N, 3, 3) rotation matrices (torch)."""
-    import torch
-
-    w, x, y, z = q.unbind(1)
-    return torch.stack(
-        [
-            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-        ],
-        dim=1,
-    ).reshape(-1, 3, 3)
 
 
 def matrix_to_wxyz(rotation: np.ndarray) -> np.ndarray:

@@ -151,7 +151,7 @@ def run_init(args: argparse.Namespace) -> int:
     config.validate()
     scene = load_scene(args.scene, format=args.format, data_factor=args.data_factor, test_every=args.test_every)
     check_init_memory(scene, config)
-    from edgs.train.trainer import resolve_background
+    from edgs.scene.scene import resolve_background
 
     from edgs.init.report import evenly_spaced, render_quality
     from edgs.train.rendering import gaussians_to_params

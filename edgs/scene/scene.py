@@ -8,6 +8,7 @@ from typing import Callable
 
 import numpy as np
 
+from edgs.errors import EdgsError
 from edgs.scene.cameras import Camera, Normalization, SceneError
 
 
@@ -109,3 +110,26 @@ class Scene:
         """Scene extent as 3DGS defines it: 1.1 x max distance of train cameras from their mean."""
         centers = np.stack([c.center for c in self.train_cameras])
         return 1.1 * float(np.linalg.norm(centers - centers.mean(0), axis=1).max())
+
+
+def resolve_background(spec: str, scene: Scene) -> np.ndarray:
+    """(3,) float32 RGB in [0, 1] that renders of `scene` are composited onto (training and evaluation).
+
+    spec: "auto" (the scene's own background for NeRF-synthetic data, whose RGBA images were composited
+    onto it; black otherwise, as 3DGS/EDGS train real scenes), "scene", "black", "white" or "r,g,b".
+    """
+    spec = (spec or "auto").strip().lower()
+    if spec == "auto":
+        spec = "scene" if scene.format == "blender" else "black"
+    named = {"black": (0.0, 0.0, 0.0), "white": (1.0, 1.0, 1.0)}
+    if spec == "scene":
+        return np.asarray(scene.background, dtype=np.float32).reshape(3)
+    if spec in named:
+        return np.asarray(named[spec], dtype=np.float32)
+    try:
+        rgb = np.asarray([float(v) for v in spec.split(",")], dtype=np.float32)
+    except ValueError:
+        rgb = np.zeros(0)
+    if rgb.shape != (3,) or not np.all((rgb >= 0) & (rgb <= 1)):
+        raise EdgsError(f"background '{spec}': expected auto, scene, black, white or r,g,b in [0, 1]")
+    return rgb
