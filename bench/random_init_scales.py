@@ -22,7 +22,7 @@ def main() -> None:
     from edgs.gaussians import knn_scales
     from edgs.scene.loaders import load_scene
     from edgs.train.config import DefaultStrategyConfig
-    from edgs.train.trainer import random_box
+    from edgs.train.initial import random_box
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("scene")

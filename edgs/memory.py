@@ -233,13 +233,16 @@ def ply_vertex_count(path) -> int:
     return 0
 
 
-def training_gaussians(config, scene) -> tuple[int, str]:
-    """(Gaussians the trainer will hold, the flag that lowers it) for a TrainConfig on `scene`.
-    3DGS densification can grow the count later; MCMC grows it to strategy.mcmc.cap_max."""
+def training_gaussians(config, scene, initial_count: int | None = None) -> tuple[int, str]:
+    """(Gaussians the trainer will hold, the flag that lowers it) for a TrainConfig on `scene` (or for
+    `initial_count` Gaussians handed to the trainer). 3DGS densification can grow the count later; MCMC
+    grows it to strategy.mcmc.cap_max."""
     from edgs.init.config import InitConfig
 
     init = config.init
-    if init.method == "edgs":
+    if initial_count is not None:
+        count, flag = int(initial_count), "fewer initial Gaussians"
+    elif init.method == "edgs":
         edgs = InitConfig(**init.edgs)
         refs = min(edgs.num_references, len(scene.train_ids))
         count, flag = int(refs * edgs.samples_per_reference * (1 + edgs.fill_holes)), \
@@ -255,14 +258,14 @@ def training_gaussians(config, scene) -> tuple[int, str]:
     return count, flag
 
 
-def training_estimate(config, scene, device=None) -> MemoryEstimate:
+def training_estimate(config, scene, device=None, initial_count: int | None = None) -> MemoryEstimate:
     """Peak of a training run (TrainConfig) on `scene` in host memory: its EDGS init or its training steps,
     whichever is larger; on a GPU only the cached images and the init stay on the host."""
     width, height, count = _largest_view(scene)
-    n, _ = training_gaussians(config, scene)
+    n, _ = training_gaussians(config, scene, initial_count)
     on_cpu = device is None or getattr(device, "type", str(device)) == "cpu"
     steps = estimate_training(n if on_cpu else 0, width, height, config.sh_degree, count, _has_alpha(scene))
-    if config.init.method != "edgs":
+    if config.init.method != "edgs" or initial_count is not None:
         return steps
     from edgs.init.config import InitConfig
 
@@ -270,8 +273,9 @@ def training_estimate(config, scene, device=None) -> MemoryEstimate:
     return init if init.total > steps.total else steps
 
 
-def check_training_memory(config, scene, device=None) -> None:
-    """EdgsError before a training run (TrainConfig on a loaded scene) that would not fit in memory."""
-    _, flag = training_gaussians(config, scene)
-    check_memory(training_estimate(config, scene, device),
+def check_training_memory(config, scene, device=None, initial_count: int | None = None) -> None:
+    """EdgsError before a training run (TrainConfig on a loaded scene; `initial_count` Gaussians when they
+    are handed to the trainer) that would not fit in memory."""
+    _, flag = training_gaussians(config, scene, initial_count)
+    check_memory(training_estimate(config, scene, device, initial_count),
                  f"--data-factor N (1/N^2 of the pixels) or {flag}")

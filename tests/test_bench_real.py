@@ -71,7 +71,8 @@ def test_noise_reaches_the_trainer_with_the_requested_sigma(tmp_path, tiny_scene
 
     from edgs.gaussians import sh0_to_rgb
     from edgs.io.ply import read_ply
-    from edgs.train.trainer import initial_gaussians, load_world_scene
+    from edgs.io.run_folder import load_world_scene
+    from edgs.train.initial import initial_gaussians
 
     sigma_pos, sigma_col = 0.02, 0.1
     config = BenchConfig("sfm_noise", "SfM + noise", init="sfm", strategy="none",

@@ -111,7 +111,7 @@ def test_scenes_with_full_size_images_still_load_at_factor_one(generated_scene_d
 def test_scene_info_train_and_init_load_a_reduced_only_scene(llff_reduced, tmp_path, capsys):
     from edgs.cli import main
     from edgs.train.config import TrainConfig
-    from edgs.train.trainer import load_world_scene
+    from edgs.io.run_folder import load_world_scene
 
     root = llff_reduced[0]
     assert main(["scene", "info", str(root), "--json"]) == 0

@@ -15,7 +15,7 @@ from edgs.train.config import TrainConfig, merge
 from edgs.train.trainer import Trainer, TrainingDiverged
 
 W, H = 64, 48
-# measured on this scene (docs/results.md): sfm init, strategy none, black background, 150 steps ->
+# measured on this scene (docs/results.md): sfm init, strategy edgs, black background, 150 steps ->
 # 13.37 dB on the 2 test views; the floor leaves ~0.9 dB for platform / rasteriser differences.
 PSNR_FLOOR_150 = 12.5
 
@@ -89,7 +89,7 @@ def test_ply_round_trip_world_frame(tiny_scene, tmp_path):
     assert float((a - b).abs().max()) < 2e-3
 
 
-@pytest.mark.parametrize("strategy", ["mcmc", "3dgs", "none"])
+@pytest.mark.parametrize("strategy", ["mcmc", "3dgs", "edgs"])
 def test_resume_equals_uninterrupted_run(tiny_scene, tmp_path, strategy):
     over = {"steps": 24, "random_background": True, "checkpoint_every": 0,
             "strategy": {"name": strategy,
@@ -110,10 +110,10 @@ def test_resume_equals_uninterrupted_run(tiny_scene, tmp_path, strategy):
         assert torch.equal(p, q), (name, float((p - q).abs().max()))  # bit-identical
 
 
-def test_strategy_none_only_shrinks(tiny_scene, tmp_path):
+def test_strategy_edgs_only_shrinks(tiny_scene, tmp_path):
     counts = []
     # init opacity 0.1; the logit decay (0.01 every 10 steps) takes idle Gaussians below 0.095 in 60 steps
-    cfg = _config(tmp_path, steps=60, strategy={"name": "none", "edgs": {"prune_opacity": 0.095}})
+    cfg = _config(tmp_path, steps=60, strategy={"name": "edgs", "edgs": {"prune_opacity": 0.095}})
     trainer, metrics = _run(cfg, tiny_scene, counts)
     assert all(b <= a for a, b in zip(counts, counts[1:]))
     assert counts[-1] < trainer.initial_count  # some pruning happened
@@ -154,6 +154,29 @@ def test_strategy_mcmc_stays_at_cap(tiny_scene, tmp_path):
     assert all(b >= a for a, b in zip(counts, counts[1:]))
 
 
+def test_initial_gaussians_given_directly_equal_a_ply_init(tiny_scene, tmp_path):
+    """Trainer(initial=world-frame Gaussians) starts exactly where --init ply:PATH of the same Gaussians
+    starts (the .ply is float32; the given ones may be float64) and trains to the same model."""
+    from edgs.gaussians import Gaussians
+    from edgs.io.ply import write_ply
+    from edgs.train.initial import initial_gaussians
+
+    cfg = _config(tmp_path / "a", steps=12, strategy={"name": "mcmc", "mcmc": {"refine_start_iter": 2,
+                                                                                 "refine_every": 4}})
+    normalized, _ = initial_gaussians(cfg, tiny_scene.normalized(), tiny_scene, progress=False)
+    world = tiny_scene.normalization.invert_gaussians(normalized)
+    write_ply(tmp_path / "init.ply", world)
+    from_ply, _ = _run(merge(cfg, {"init": {"method": "ply", "ply_path": str(tmp_path / "init.ply")}}), tiny_scene)
+    given = Trainer(merge(cfg, {"out": str(tmp_path / "b")}), scene=tiny_scene, progress=False, log=lambda *a: None,
+                    initial=Gaussians(**{k: v.double() for k, v in world.as_dict().items()}))
+    given.setup()
+    assert given.initial_count == from_ply.initial_count == len(world)
+    given.train()
+    for name, p in from_ply.params.items():
+        assert torch.equal(p, given.params[name]), name
+    assert (tmp_path / "a" / "run" / "point_cloud.ply").read_bytes() == (tmp_path / "b" / "point_cloud.ply").read_bytes()
+
+
 def test_non_finite_stops_with_last_good_checkpoint(tiny_scene, tmp_path):
     cfg = _config(tmp_path, steps=30, checkpoint_every=10)
 
@@ -189,7 +212,7 @@ def test_interrupt_writes_checkpoint_and_resumes(tiny_scene, tmp_path):
 
 
 def test_random_init_and_errors(tiny_scene, tmp_path):
-    from edgs.train.trainer import initial_gaussians
+    from edgs.train.initial import initial_gaussians
 
     cfg = _config(tmp_path, init={"method": "random", "num_random": 500})
     norm = tiny_scene.normalized()
@@ -229,6 +252,10 @@ def test_train_and_eval_commands(tmp_path, capsys):
     # world-frame re-render of the exported .ply scores the same as the training-time evaluation
     assert abs(again["test"]["psnr"] - metrics["test"]["psnr"]) < 0.05
     assert again["seconds"] == metrics["seconds"]
+    # one metrics.json layout: eval updates the trainer's keys, adds no second name for them
+    assert again["num_test_views"] == metrics["num_test_views"] == len(again["per_view"]) > 0
+    assert "num_views" not in again
+    assert set(metrics) <= set(again) and {"reason", "test_reason"}.isdisjoint(again)
     assert again["test"]["lpips"] is None and "lpips_reason" in again
     # with (random) LPIPS weights supplied the metric becomes a number per view and on average
     from test_eval_lpips import _write_random_weights

@@ -99,7 +99,9 @@ class TrainerRunner:
 
     # -- the job ----------------------------------------------------------------------
     def __call__(self, job: Job) -> dict:
-        from edgs.train.trainer import Trainer, initial_gaussians, load_world_scene
+        from edgs.io.run_folder import load_world_scene
+        from edgs.train.initial import initial_gaussians
+        from edgs.train.trainer import Trainer
 
         recipe = job.recipe()
         if job.run_dir.exists():  # a stale, unfinished run: start clean

@@ -25,7 +25,8 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     """The training flags of `edgs train` and `edgs run`. Their defaults are None ("not given": the --config
     file's or TrainConfig's value applies), so each help states TrainConfig's default itself."""
     from edgs.init.config import InitConfig
-    from edgs.train.config import TrainConfig
+    from edgs.train.config import STRATEGY_ALIASES, TrainConfig
+    from edgs.train.strategies import STRATEGIES
 
     d, e = TrainConfig(), InitConfig()
     steps = ",".join(str(s) for s in d.eval.steps)
@@ -34,9 +35,9 @@ def _add_common(p: argparse.ArgumentParser) -> None:
                    help=f"EDGS init: reference-view budget (default: {e.num_references}; Gaussians = refs x samples)")
     p.add_argument("--init-samples", type=int, default=None,
                    help=f"EDGS init: points sampled per reference (default: {e.samples_per_reference})")
-    p.add_argument("--strategy", default=None, choices=["none", "3dgs", "mcmc"],
-                   help="density control: none (EDGS), 3dgs (gsplat DefaultStrategy), mcmc "
-                        f"(default: {d.strategy.name})")
+    p.add_argument("--strategy", default=None, choices=[*STRATEGIES, *STRATEGY_ALIASES],
+                   help="density control: edgs (no densification, the EDGS schedule; 'none' is its old name), "
+                        f"3dgs (gsplat DefaultStrategy), mcmc (default: {d.strategy.name})")
     p.add_argument("--steps", type=int, default=None, help=f"optimisation steps (default: {d.steps})")
     p.add_argument("--data-factor", type=int, default=None,
                    help="image downscale factor (default: 1, or the largest images_N/ of a COLMAP / LLFF scene "
@@ -92,7 +93,7 @@ def add_parser(subparsers) -> None:
 
     d = subparsers.add_parser("demo", help="generate a small scene, initialise, train, evaluate (~1.5-3 min on 2 CPU cores)")
     d.add_argument("--out", required=True, help="output folder (the scene in OUT/scene, the run in OUT/run)")
-    d.add_argument("--init", default=None, help="edgs (default when available) | sfm | random")
+    d.add_argument("--init", default="edgs", help="edgs | sfm | random (default: edgs)")
     d.add_argument("--steps", type=int, default=DEMO["steps"], help="optimisation steps")
     d.add_argument("--views", type=int, default=DEMO["n_views"], help="cameras of the generated scene")
     d.add_argument("--width", type=int, default=DEMO["width"], help="image width (px)")
@@ -205,18 +206,10 @@ def cmd_eval(args) -> int:
     test = metrics["test"]
     print(f"test PSNR {test['psnr']:.2f} dB  SSIM {test['ssim']:.4f}  "
           f"LPIPS {'n/a' if test['lpips'] is None else format(test['lpips'], '.4f')}  "
-          f"({metrics.get('num_test_views', len(metrics.get('per_view', [])))} views)")
+          f"({metrics['num_test_views']} views)")
     if test["lpips"] is None:
         print(f"LPIPS: {metrics.get('lpips_reason', '')}")
     return 0
-
-
-def edgs_init_available() -> bool:
-    try:
-        import edgs.init.pipeline  # noqa: F401
-    except ImportError:
-        return False
-    return True
 
 
 def demo_config(out: Path, scene_dir: Path, init: str, steps: int, seed: int):
@@ -237,12 +230,12 @@ def cmd_demo(args) -> int:
     t0 = time.perf_counter()
     out = Path(args.out)
     scene_dir = out / "scene"
-    init = args.init or ("edgs" if edgs_init_available() else "sfm")
+    init = args.init
     print(f"[demo] generating a scene: {args.views} views at {args.width}x{args.height} -> {scene_dir}")
     write_scene(scene_dir, n_views=args.views, width=args.width, height=args.height, seed=args.seed,
                 formats=("colmap",))
     config = demo_config(out, scene_dir / "colmap", init, args.steps, args.seed)
-    print(f"[demo] init '{init}', {args.steps} steps, strategy none (EDGS)")
+    print(f"[demo] init '{init}', {args.steps} steps, strategy {config.strategy.name} (no densification)")
     metrics = train(config, progress=not args.quiet)
     _print_summary(metrics, Path(config.out))
     print(f"[demo] done in {time.perf_counter() - t0:.1f} s")

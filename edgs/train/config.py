@@ -44,19 +44,20 @@ class OptimConfig:
 class LossConfig:
     """loss = (1 - ssim_lambda) L1 + ssim_lambda (1 - SSIM), SSIM with an 11x11 Gaussian window, sigma 1.5.
 
-    With --strategy mcmc the 3DGS-MCMC regularisers are added:
-    opacity_reg * mean(opacity) + scale_reg * mean(scale) (both 0.01 in gsplat's MCMC setup).
+    Regularisers opacity_reg * mean(opacity) + scale_reg * mean(scale) are added when their weight is > 0;
+    None means the strategy's default: strategy.mcmc.opacity_reg / scale_reg (0.01, as gsplat's MCMC setup)
+    under --strategy mcmc, 0 (off) under edgs and 3dgs. An explicit 0 switches a regulariser off everywhere.
     """
 
     ssim_lambda: float = 0.2
     fused_ssim: bool = True  # edgs.render.ssim.fused_ssim when present (same values, much faster on CPU)
-    opacity_reg: float = 0.0
-    scale_reg: float = 0.0
+    opacity_reg: float | None = None
+    scale_reg: float | None = None
 
 
 @dataclass
 class EdgsScheduleConfig:
-    """What EDGS does instead of densification (--strategy none), as in the authors' code.
+    """What EDGS does instead of densification (--strategy edgs), as in the authors' code.
 
     Every `prune_every` steps until `prune_until` remove Gaussians with opacity below
     `prune_opacity`; every `opacity_decay_every` steps until `opacity_decay_until` subtract
@@ -110,14 +111,22 @@ class MCMCStrategyConfig:
     init_opacity: float = 0.5
 
 
+# old strategy names still accepted on input (CLI, config files, run folders, bench recipes) -> today's name
+STRATEGY_ALIASES = {"none": "edgs"}
+
+
 @dataclass
 class StrategyConfig:
-    """Which density control: 'none' (EDGS), '3dgs' (gsplat DefaultStrategy) or 'mcmc'."""
+    """Which density control: 'edgs' (no densification, the EDGS schedule; 'none' is accepted as its old
+    name), '3dgs' (gsplat DefaultStrategy) or 'mcmc'."""
 
-    name: str = "none"
+    name: str = "edgs"
     edgs: EdgsScheduleConfig = field(default_factory=EdgsScheduleConfig)
     default: DefaultStrategyConfig = field(default_factory=DefaultStrategyConfig)
     mcmc: MCMCStrategyConfig = field(default_factory=MCMCStrategyConfig)
+
+    def __post_init__(self) -> None:
+        self.name = STRATEGY_ALIASES.get(self.name, self.name)
 
 
 @dataclass
@@ -235,7 +244,7 @@ def merge(config, overrides: dict, where: str = "config"):
 
 def save_config(config: TrainConfig, path: str | Path) -> None:
     """Write YAML (or JSON when the name ends in .json), atomically."""
-    import os
+    from edgs.io.files import write_text
 
     path = Path(path)
     data = to_dict(config)
@@ -245,9 +254,7 @@ def save_config(config: TrainConfig, path: str | Path) -> None:
         import yaml
 
         text = yaml.safe_dump(data, sort_keys=False)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    write_text(path, text)
 
 
 def load_config_dict(path: str | Path) -> dict:

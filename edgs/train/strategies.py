@@ -2,10 +2,12 @@
 
 Parameters live in a `torch.nn.ParameterDict` keyed like gsplat's trainer:
 means (N,3), quats (N,4) wxyz, scales (N,3) log, opacities (N,) logit, sh0 (N,1,3), shN (N,K-1,3),
-with one Adam per key in `optimizers` (a dict with the same keys).
+with one Adam per key in `optimizers` (a dict with the same keys). Besides gsplat's interface every
+strategy carries `TrainerHooks` (its initial opacity, absgrad, position-LR cap and regularisers) and is
+built by `from_config`, so the trainer treats all three alike.
 
-* `EdgsStrategy` (--strategy none): no densification; prune low opacity every step and decay the
-  opacity logits until step 15k (the EDGS authors' schedule).
+* `EdgsStrategy` (--strategy edgs, formerly `none`): no densification; prune low opacity every step
+  and decay the opacity logits until step 15k (the EDGS authors' schedule).
 * `DefaultStrategy3DGS` (--strategy 3dgs): gsplat's DefaultStrategy, plus the opacity reset that
   gsplat 1.5.3 skips (configurable).
 * `MCMCStrategyCPU` (--strategy mcmc): gsplat's MCMCStrategy; on CUDA tensors it runs gsplat's own
@@ -20,6 +22,8 @@ from typing import Any, Callable
 import torch
 from gsplat.strategy import DefaultStrategy, MCMCStrategy
 
+from edgs.errors import EdgsError
+from edgs.rotations import quat_to_rotmat
 from edgs.train.config import TrainConfig
 
 Params = torch.nn.ParameterDict
@@ -99,19 +103,6 @@ def relocation_update(
     return new_o.to(dtype), new_scales.to(scales.dtype)
 
 
-def quat_to_rotmat(quats: torch.Tensor) -> torch.Tensor:
-    """(N,4) wxyz (any norm) -> (N,3,3) rotation matrices."""
-    w, x, y, z = torch.nn.functional.normalize(quats, dim=-1).unbind(-1)
-    return torch.stack(
-        [
-            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-        ],
-        dim=-1,
-    ).reshape(-1, 3, 3)
-
-
 @torch.no_grad()
 def _sample_by_opacity(weights: torch.Tensor, n: int) -> torch.Tensor:
     return torch.multinomial(weights, n, replacement=True)
@@ -184,8 +175,43 @@ def mcmc_inject_noise(params: Params, scale: float) -> None:
     params["means"].add_(torch.einsum("nij,nj->ni", covariance, noise))
 
 
-# -- strategies ------------------------------------------------------------------------
-class EdgsStrategy:
+# -- what the trainer asks every strategy ------------------------------------------------
+INITIAL_OPACITY = 0.1  # 3DGS and EDGS start every Gaussian at opacity 0.1 (MCMC: strategy.mcmc.init_opacity)
+
+
+class TrainerHooks:
+    """What a strategy tells the trainer besides gsplat's interface; the trainer never tests a strategy's name.
+
+    initial_opacity: opacity in (0, 1) of every initial Gaussian built from points (sfm / random init).
+    absgrad: the render fills info["means2d"].absgrad (gsplat's absgrad densification).
+    means_lr_cap_until: the position LR is held at its value at this (scaled) step before it; 0: no cap.
+    opacity_reg, scale_reg: weights of mean(opacity) and mean(scale) added to the loss; 0: off.
+    """
+
+    initial_opacity: float = INITIAL_OPACITY
+    absgrad: bool = False
+    means_lr_cap_until: int = 0
+    opacity_reg: float = 0.0
+    scale_reg: float = 0.0
+
+    def set_regularisers(self, config: TrainConfig, opacity_default: float = 0.0, scale_default: float = 0.0):
+        """Weights from config.loss; None there means this strategy's default. Returns self."""
+        loss = config.loss
+        self.opacity_reg = opacity_default if loss.opacity_reg is None else loss.opacity_reg
+        self.scale_reg = scale_default if loss.scale_reg is None else loss.scale_reg
+        return self
+
+    def regularisation(self, params: Params) -> torch.Tensor | float:
+        """opacity_reg * mean(sigmoid(opacity logits)) + scale_reg * mean(exp(log scales)); 0.0 when both are off."""
+        total = 0.0
+        if self.opacity_reg > 0:
+            total = total + self.opacity_reg * torch.sigmoid(params["opacities"]).mean()
+        if self.scale_reg > 0:
+            total = total + self.scale_reg * torch.exp(params["scales"]).mean()
+        return total
+
+
+class EdgsStrategy(TrainerHooks):
     """EDGS without densification: prune opacity < threshold, decay the opacity logits.
 
     Gaussian count only ever shrinks. Step thresholds come from the (possibly scaled) config.
@@ -198,6 +224,14 @@ class EdgsStrategy:
         self.decay = decay
         self.decay_every = decay_every
         self.decay_until = decay_until
+
+    @classmethod
+    def from_config(cls, config: TrainConfig) -> "EdgsStrategy":
+        e, s = config.strategy.edgs, config.scaled_step
+        strategy = cls(e.prune_opacity, e.prune_every, s(e.prune_until), e.opacity_decay,
+                       e.opacity_decay_every, s(e.opacity_decay_until))
+        strategy.means_lr_cap_until = s(e.means_lr_cap_until)
+        return strategy.set_regularisers(config)
 
     def initialize_state(self, scene_scale: float = 1.0) -> dict[str, Any]:
         return {"pruned": 0}
@@ -219,11 +253,23 @@ class EdgsStrategy:
             params["opacities"].sub_(self.decay)
 
 
-class DefaultStrategy3DGS(DefaultStrategy):
+class DefaultStrategy3DGS(DefaultStrategy, TrainerHooks):
     """gsplat's DefaultStrategy; `fix_opacity_reset` performs the 3DGS opacity reset
     (to 2 x prune_opa every reset_every steps before refine_stop_iter) that gsplat 1.5.3 skips."""
 
     fix_opacity_reset: bool = True
+
+    @classmethod
+    def from_config(cls, config: TrainConfig) -> "DefaultStrategy3DGS":
+        d, s = config.strategy.default, config.scaled_step
+        strategy = cls(
+            prune_opa=d.prune_opa, grow_grad2d=d.grow_grad2d, grow_scale3d=d.grow_scale3d,
+            grow_scale2d=d.grow_scale2d, prune_scale3d=d.prune_scale3d, prune_scale2d=d.prune_scale2d,
+            refine_start_iter=s(d.refine_start_iter), refine_stop_iter=s(d.refine_stop_iter),
+            reset_every=s(d.reset_every), refine_every=d.refine_every, absgrad=d.absgrad,
+        )
+        strategy.fix_opacity_reset = d.fix_opacity_reset
+        return strategy.set_regularisers(config)
 
     def step_post_backward(self, params, optimizers, state, step, info, packed=False, **_ignored):
         super().step_post_backward(params, optimizers, state, step, info, packed=packed)
@@ -239,8 +285,21 @@ def reset_opacities(params: Params, optimizers: dict, value: float) -> None:
                    names=["opacities"])
 
 
-class MCMCStrategyCPU(MCMCStrategy):
+class MCMCStrategyCPU(MCMCStrategy, TrainerHooks):
     """gsplat's MCMCStrategy; on CPU tensors the relocation, growth and noise are ours."""
+
+    @classmethod
+    def from_config(cls, config: TrainConfig) -> "MCMCStrategyCPU":
+        m, s = config.strategy.mcmc, config.scaled_step
+        strategy = cls(cap_max=m.cap_max, noise_lr=m.noise_lr, refine_start_iter=s(m.refine_start_iter),
+                       refine_stop_iter=s(m.refine_stop_iter), refine_every=m.refine_every,
+                       min_opacity=m.min_opacity)
+        strategy.initial_opacity = m.init_opacity
+        return strategy.set_regularisers(config, m.opacity_reg, m.scale_reg)
+
+    def initialize_state(self, scene_scale: float = 1.0) -> dict[str, Any]:
+        """gsplat's MCMC state (the scene scale does not enter it)."""
+        return super().initialize_state()
 
     def step_post_backward(self, params, optimizers, state, step, info, lr, **_ignored):
         if params["means"].is_cuda:
@@ -252,29 +311,13 @@ class MCMCStrategyCPU(MCMCStrategy):
         mcmc_inject_noise(params, lr * self.noise_lr)
 
 
+# --strategy name (config.strategy.name) -> strategy class
+STRATEGIES = {"edgs": EdgsStrategy, "3dgs": DefaultStrategy3DGS, "mcmc": MCMCStrategyCPU}
+
+
 def build_strategy(config: TrainConfig):
     """The strategy object for config.strategy.name with config's (possibly scaled) thresholds."""
     name = config.strategy.name
-    s = config.scaled_step
-    if name == "none":
-        e = config.strategy.edgs
-        return EdgsStrategy(e.prune_opacity, e.prune_every, s(e.prune_until), e.opacity_decay,
-                            e.opacity_decay_every, s(e.opacity_decay_until))
-    if name == "3dgs":
-        d = config.strategy.default
-        strategy = DefaultStrategy3DGS(
-            prune_opa=d.prune_opa, grow_grad2d=d.grow_grad2d, grow_scale3d=d.grow_scale3d,
-            grow_scale2d=d.grow_scale2d, prune_scale3d=d.prune_scale3d, prune_scale2d=d.prune_scale2d,
-            refine_start_iter=s(d.refine_start_iter), refine_stop_iter=s(d.refine_stop_iter),
-            reset_every=s(d.reset_every), refine_every=d.refine_every, absgrad=d.absgrad,
-        )
-        strategy.fix_opacity_reset = d.fix_opacity_reset
-        return strategy
-    if name == "mcmc":
-        m = config.strategy.mcmc
-        return MCMCStrategyCPU(cap_max=m.cap_max, noise_lr=m.noise_lr, refine_start_iter=s(m.refine_start_iter),
-                               refine_stop_iter=s(m.refine_stop_iter), refine_every=m.refine_every,
-                               min_opacity=m.min_opacity)
-    from edgs.errors import EdgsError
-
-    raise EdgsError(f"unknown strategy '{name}' (choose none, 3dgs or mcmc)")
+    if name not in STRATEGIES:
+        raise EdgsError(f"unknown strategy '{name}' (choose {', '.join(STRATEGIES)})")
+    return STRATEGIES[name].from_config(config)
