@@ -64,15 +64,24 @@ def test_cli_runs_reports_and_resumes(tmp_path, tiny_scene, capsys):
     assert "ran 0, kept 2" in capsys.readouterr().out
 
 
-def test_noise_reaches_the_trainer_with_the_requested_sigma(tmp_path, tiny_scene, budget):
+def test_noise_reaches_the_trainer_with_the_requested_sigma(tmp_path, tiny_scene, budget, monkeypatch):
     """SfM init (deterministic) + position and colour noise applied by the harness: the
-    init.ply handed to the trainer differs from the clean init by N(0, sigma)."""
+    initial Gaussians handed to the trainer differ from the clean init by N(0, sigma)."""
     import torch
 
     from edgs.gaussians import sh0_to_rgb
-    from edgs.io.ply import read_ply
     from edgs.io.run_folder import load_world_scene
+    from edgs.train import trainer as trainer_module
     from edgs.train.initial import initial_gaussians
+
+    given = []
+    real_trainer = trainer_module.Trainer
+
+    def spy(*args, **kwargs):
+        given.append(kwargs.get("initial"))
+        return real_trainer(*args, **kwargs)
+
+    monkeypatch.setattr(trainer_module, "Trainer", spy)
 
     sigma_pos, sigma_col = 0.02, 0.1
     config = BenchConfig("sfm_noise", "SfM + noise", init="sfm", strategy="none",
@@ -83,7 +92,7 @@ def test_noise_reaches_the_trainer_with_the_requested_sigma(tmp_path, tiny_scene
     assert summary.ran == 1, store.load("custom", "generated", "sfm_noise")
     job = Job("custom", tiny_scene, config, budget.with_steps(5),
               tmp_path / "bench" / "runs" / "custom" / "generated" / "sfm_noise")
-    noisy = read_ply(job.run_dir / "init.ply")
+    noisy = given[0]
     cfg = TrainerRunner().train_config(job)
     world = load_world_scene(cfg)
     clean, _ = initial_gaussians(cfg, world.normalized(), world, progress=False)
@@ -98,6 +107,7 @@ def test_noise_reaches_the_trainer_with_the_requested_sigma(tmp_path, tiny_scene
     assert torch.allclose(noisy.log_scales, clean_world.log_scales, atol=1e-5)
     record = store.load("custom", "generated", "sfm_noise")
     assert record["seconds"]["init"] > 0 and "post-processed by the harness" in record["notes"][0]
+    assert record["num_init_gaussians"] == len(noisy) and not (job.run_dir / "init.ply").exists()
 
 
 def test_sparse_views_thin_the_training_split(tmp_path, tiny_scene, budget):

@@ -4,8 +4,9 @@ What the harness adds around the trainer:
 * step thresholds of the authors' 30k schedule scaled to the budget (`scale_schedule`,
   SH degree interval scaled the same way), curve evaluation every `budget.eval_every` steps;
 * init post-processing (noise, duplication): the init is built here in the trainer's
-  normalised frame with the trainer's own `initial_gaussians`, perturbed, written as a .ply
-  (world frame) and passed as `init.method = "ply"`; its time is added to the trainer's;
+  normalised frame with the trainer's own `initial_gaussians`, perturbed, mapped to the world
+  frame and handed to the trainer (`Trainer(initial=...)`, the path of an --init ply:PATH file
+  without the file); its time is added to the trainer's;
 * sparse views: the scene is loaded here and its train split thinned uniformly;
 * Gaussian motion: a `MotionTracker` fed by the trainer's per-step callback.
 """
@@ -100,7 +101,6 @@ class TrainerRunner:
     # -- the job ----------------------------------------------------------------------
     def __call__(self, job: Job) -> dict:
         from edgs.io.run_folder import load_world_scene
-        from edgs.train.initial import initial_gaussians
         from edgs.train.trainer import Trainer
 
         recipe = job.recipe()
@@ -117,25 +117,14 @@ class TrainerRunner:
                 return {"skipped": f"{job.scene.name} has {len(scene.train_ids)} training views, fewer than "
                                    f"{recipe['train_views']}"}
             scene = dataclasses.replace(scene, train_ids=uniform_subset(scene.train_ids, recipe["train_views"]))
-        harness_init = 0.0
+        harness_init, initial = 0.0, None
         if job.config.needs_init_postprocess:
             t0 = time.perf_counter()
-            normalized = scene.normalized()
-            gaussians, _info = initial_gaussians(cfg, normalized, scene, progress=self.progress)
-            seed = job.budget.seed + 1
-            if recipe["duplicate"] > 1:
-                gaussians = duplicate(gaussians, recipe["duplicate"], recipe["duplicate_sigma"], seed=seed)
-            if recipe["noise_means"] > 0 or recipe["noise_colors"] > 0:
-                gaussians = add_noise(gaussians, recipe["noise_means"], recipe["noise_colors"], seed=seed)
-            from edgs.io.ply import write_ply
-
-            ply = job.run_dir / "init.ply"
-            write_ply(ply, scene.normalization.invert_gaussians(gaussians))
+            initial = self.postprocessed_init(cfg, scene, recipe, job.budget.seed + 1)
             harness_init = time.perf_counter() - t0
-            cfg = dataclasses.replace(cfg, init=dataclasses.replace(cfg.init, method="ply", ply_path=str(ply)))
             notes.append(f"init built and post-processed by the harness in {harness_init:.1f} s "
-                         f"({recipe['init']} -> ply)")
-        trainer = Trainer(cfg, scene=scene, progress=self.progress, log=self.log)
+                         f"({recipe['init']} -> given to the trainer)")
+        trainer = Trainer(cfg, scene=scene, progress=self.progress, log=self.log, initial=initial)
         trainer.setup()
         tracker = None
         if recipe["track_motion"]:
@@ -149,6 +138,18 @@ class TrainerRunner:
         result = self.collect(job, Path(cfg.out), metrics, harness_init, tracker, notes)
         result["train_view_names"] = [scene.cameras[i].name for i in scene.train_ids]
         return result
+
+    def postprocessed_init(self, cfg, scene, recipe: dict, seed: int):
+        """The recipe's init built in the trainer's normalised frame, duplicated and / or noised there, and
+        mapped back to the world frame of `scene` (what Trainer(initial=...) takes)."""
+        from edgs.train.initial import initial_gaussians
+
+        gaussians, _info = initial_gaussians(cfg, scene.normalized(), scene, progress=self.progress)
+        if recipe["duplicate"] > 1:
+            gaussians = duplicate(gaussians, recipe["duplicate"], recipe["duplicate_sigma"], seed=seed)
+        if recipe["noise_means"] > 0 or recipe["noise_colors"] > 0:
+            gaussians = add_noise(gaussians, recipe["noise_means"], recipe["noise_colors"], seed=seed)
+        return scene.normalization.invert_gaussians(gaussians)
 
     def collect(self, job: Job, out: Path, metrics: dict, harness_init: float,
                 tracker: MotionTracker | None, notes: list[str]) -> dict:
