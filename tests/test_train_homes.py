@@ -133,3 +133,12 @@ def test_only_the_run_pipelines_import_the_trainer():
     offenders = [str(p.relative_to(PACKAGE)) for p in PACKAGE.rglob("*.py")
                  if str(p.relative_to(PACKAGE)) not in allowed and "edgs.train.trainer" in _imports(p)]
     assert not offenders, offenders
+
+
+def test_memory_guard_counts_gaussians_given_to_the_trainer():
+    from edgs import memory
+    from edgs.train.config import TrainConfig, merge
+
+    assert memory.training_gaussians(TrainConfig(), None, initial_count=123) == (123, "fewer initial Gaussians")
+    mcmc = merge(TrainConfig(), {"strategy": {"name": "mcmc", "mcmc": {"cap_max": 500}}})
+    assert memory.training_gaussians(mcmc, None, initial_count=123)[0] == 500
