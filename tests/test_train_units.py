@@ -181,7 +181,7 @@ def test_checkpoint_atomic_and_errors(tmp_path):
     save_checkpoint(tmp_path / "ckpt_0000020.pt", {"step": 20})
     assert latest_checkpoint(tmp_path).name == "ckpt_0000020.pt"
     assert load_checkpoint(tmp_path / "ckpt_0000010.pt")["x"].tolist() == [0, 1, 2]
-    assert not list(tmp_path.glob("*.tmp"))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ckpt_0000010.pt", "ckpt_0000020.pt"]  # no temporaries
     (tmp_path / "broken.pt").write_bytes(b"garbage")
     with pytest.raises(EdgsError, match="broken.pt"):
         load_checkpoint(tmp_path / "broken.pt")

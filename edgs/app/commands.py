@@ -149,15 +149,9 @@ def cmd_view(args) -> int:
     return 0
 
 
-def _device(name: str) -> str:
-    if name != "auto":
-        return name
-    import torch
-
-    return "cuda" if torch.cuda.is_available() else "cpu"
-
-
 def cmd_render(args) -> int:
+    from edgs.device import pick_device
+
     from edgs.app.render_video import render_run
 
     background = None
@@ -175,7 +169,7 @@ def cmd_render(args) -> int:
             raise EdgsError(f"--{name} must be at least 2")
     out = Path(args.out) if args.out else Path(args.run_dir) / f"{args.path}.mp4"
     result = render_run(args.run_dir, path=args.path, out=out, frames=args.frames, fps=args.fps,
-                        png_dir=args.png_dir, width=args.width, height=args.height, device=_device(args.device),
+                        png_dir=args.png_dir, width=args.width, height=args.height, device=str(pick_device(args.device)),
                         background=background)
     print(f"wrote {result['frames']} frames ({result['width']}x{result['height']}, {result['fps']:g} fps, "
           f"{result['path']} path) to {result['video']}" + (f" and {result['png_dir']}" if result["png_dir"] else ""))

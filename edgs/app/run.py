@@ -69,6 +69,7 @@ def run_pipeline(
     """
     import dataclasses
 
+    from edgs.device import pick_device
     from edgs.train.trainer import train
 
     source, out = Path(source).absolute(), Path(out).absolute()
@@ -109,18 +110,12 @@ def run_pipeline(
         _stage(3, total, f"video: {video_path} path, {video_frames} frames")
         start = time.perf_counter()
         result = render_run(out, path=video_path, out=out / "video.mp4", frames=video_frames, fps=fps,
-                            device=config.device if config.device not in ("", "auto") else _auto_device(),
+                            device=str(pick_device(config.device)),
                             progress=progress)
         timings["video"] = time.perf_counter() - start
         summary["video"] = result["video"]
     summary["seconds"] = timings
     return summary
-
-
-def _auto_device() -> str:
-    import torch
-
-    return "cuda" if torch.cuda.is_available() else "cpu"
 
 
 def print_summary(summary: dict) -> None:
