@@ -150,9 +150,8 @@ def cmd_view(args) -> int:
 
 
 def cmd_render(args) -> int:
-    from edgs.device import pick_device
-
     from edgs.app.render_video import render_run
+    from edgs.device import pick_device
 
     background = None
     if args.background:
