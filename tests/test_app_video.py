@@ -85,3 +85,17 @@ def test_a_pan_from_one_spot_is_reported_and_a_walk_around_is_not():
     assert not report["rotation_only"] and "frame_00019.png" in report["warnings"][0]
     pan = _path_cameras([(4.0, 0.0, 1.0)] * 20, [(0.0, 0.3 * k - 3.0, 0.0) for k in range(20)])
     assert capture_report(pan, points)["rotation_only"]
+
+
+def test_frames_are_saved_whole_or_downscaled_to_the_long_side(tmp_path):
+    import imageio.v3 as iio
+
+    gen = np.random.default_rng(2)
+    frames = [(gen.random((96, 128, 3)) * 255).astype(np.uint8) for _ in range(6)]
+    video = tmp_path / "v.mp4"
+    _write_video(video, frames)
+    info = extract_video_frames(video, tmp_path / "small", 3, max_side=64)
+    shapes = {iio.imread(p).shape for p in (tmp_path / "small").iterdir()}
+    assert shapes == {(48, 64, 3)} and info["max_side"] == 64
+    extract_video_frames(video, tmp_path / "full", 3)
+    assert {iio.imread(p).shape for p in (tmp_path / "full").iterdir()} == {(96, 128, 3)}

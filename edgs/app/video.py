@@ -133,17 +133,26 @@ def pick_frames(scores: np.ndarray, segments: np.ndarray) -> list[int]:
     return sorted(chosen)
 
 
+def save_frame(path: Path, frame: np.ndarray, max_side: int | None = None) -> None:
+    """PNG of an RGB frame, area-downscaled to long side `max_side` when larger (fast zlib level 1)."""
+    import cv2
+
+    scale = 1.0 if not max_side else max_side / max(frame.shape[:2])
+    if scale < 1:
+        frame = cv2.resize(frame, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    if not cv2.imwrite(str(path), cv2.cvtColor(frame, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 1]):
+        raise SceneError(f"{path}: cannot write the frame")
+
+
 def extract_video_frames(video: str | Path, out_dir: str | Path, num_frames: int = 60,
-                         spread: str = "motion") -> dict:
+                         spread: str = "motion", max_side: int | None = None) -> dict:
     """Save the sharpest frame of each of `num_frames` segments of the video (see the module).
 
     Frames are saved as out_dir/frame_XXXXX.png (XXXXX = index in the video, so names sort in time
-    order). Returns {"num_frames": frames in the video, "selected": count, "indices": chosen frame
+    order), downscaled to long side `max_side` when given. Returns {"num_frames": frames in the video, "selected": count, "indices": chosen frame
     indices, "scores": sharpness of every frame, "motion": image motion of every frame (fraction of the
     long side), "spread": the segmentation used}.
     """
-    import imageio.v2 as imageio
-
     video, out_dir = Path(video), Path(out_dir)
     if not video.is_file():
         raise SceneError(f"{video}: no such video file")
@@ -160,20 +169,20 @@ def extract_video_frames(video: str | Path, out_dir: str | Path, num_frames: int
     out_dir.mkdir(parents=True, exist_ok=True)
     for i, frame in enumerate(_decode(video, total, "video frames (saving)")):
         if i in wanted:
-            imageio.imwrite(out_dir / f"frame_{i:05d}.png", frame)
+            save_frame(out_dir / f"frame_{i:05d}.png", frame, max_side)
     return {"num_frames": total, "selected": len(chosen), "indices": chosen, "scores": scores.tolist(),
-            "motion": motion.tolist(), "spread": spread}
+            "motion": motion.tolist(), "spread": spread, "max_side": max_side}
 
 
 def sfm_from_video(video: str | Path, out_dir: str | Path, config=None, num_frames: int = 60,
-                   spread: str = "motion"):
+                   spread: str = "motion", max_side: int | None = None):
     """Pick sharp frames spread along the video, then SfM on them (sequential matching when many)."""
     from edgs.scene.sfm import _temp_parent, run_sfm
 
     video = Path(video)
     with tempfile.TemporaryDirectory(prefix="edgs_frames_", dir=_temp_parent(out_dir)) as tmp:
         print(f"[sfm] picking up to {num_frames} sharp frames from {video.name}", flush=True)
-        info = extract_video_frames(video, tmp, num_frames, spread)
+        info = extract_video_frames(video, tmp, num_frames, spread, max_side)
         return run_sfm(tmp, out_dir, config, ordered=True, mode="video", source=video, video_info=info)
 
 
