@@ -55,6 +55,8 @@ class BudgetPlan:
     steps: int                     # chosen
     requested_steps: int           # what --steps (or the default) asked for
     limited_by: str                # "budget" or "steps"
+    final_evaluation_seconds: float = 0.0  # the part of evaluation_seconds after the last step
+    margin: float = 0.05           # share of the budget kept in reserve
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -78,7 +80,7 @@ def plan_steps(budget_seconds: float, spent_seconds: float, step_seconds: float,
     fit = int(left // mean_step) if left > 0 else 0
     steps = max(min(fit, requested_steps), min(min_steps, requested_steps))
     return BudgetPlan(budget_seconds, spent_seconds, step_seconds, growth, evaluation_seconds, steps,
-                      requested_steps, "budget" if fit < requested_steps else "steps")
+                      requested_steps, "budget" if fit < requested_steps else "steps", margin=margin)
 
 
 def step_growth(strategy: str) -> float:
@@ -120,3 +122,116 @@ def long_run_warning(steps: int, step_seconds: float, spent_seconds: float, devi
     return (f"this run would take about {format_duration(total)} on this machine ({steps} steps at "
             f"~{1e3 * step_seconds:.0f} ms); shorten it with --time-budget 10m, --steps N or a larger "
             f"--data-factor (a lower resolution)")
+
+
+# -- measuring a run ----------------------------------------------------------------------
+PROBE_STEPS = 5
+
+
+def probe_step_seconds(trainer, steps: int = PROBE_STEPS) -> float:
+    """Median wall time of `steps` training steps (after one warm-up step), run on a copy of the
+    trainer's state: the state, the RNGs and the stage timer are put back afterwards, so the run that
+    follows is exactly the run `--steps N` would give."""
+    import copy
+    import statistics
+    import time
+
+    from edgs.train.config import to_dict
+    from edgs.train.state import TrainState
+
+    snapshot = copy.deepcopy(trainer.state.payload(to_dict(trainer.config)))
+    timer = dict(trainer.timer.seconds)
+    times = []
+    for step in range(steps + 1):
+        t0 = time.perf_counter()
+        trainer.train_step(step)
+        times.append(time.perf_counter() - t0)
+    trainer.state = TrainState.from_payload(snapshot, trainer.device, trainer.config.optim, trainer.extent)
+    trainer.timer.seconds = timer
+    trainer.timer.seconds["budget probe"] = sum(times)
+    return statistics.median(times[1:])
+
+
+def evaluation_seconds(trainer) -> tuple[float, float]:
+    """(curve evaluations during training, final evaluation + export) estimated from one test view."""
+    import time
+
+    from edgs.train import outputs
+
+    scene = trainer.scene
+    views = scene.test_ids[:1] or scene.train_ids[:1]
+    t0 = time.perf_counter()
+    outputs.quick_eval(trainer.params, scene, views, trainer.config.sh_degree, trainer.background_rgb)
+    per_view = time.perf_counter() - t0
+    cfg = trainer.config
+    curve = len(outputs.eval_steps(cfg)) * len(trainer.convergence_views()) * per_view
+    final = len(scene.test_ids) * per_view * (2.0 if cfg.eval.lpips_weights else 1.3) + 3.0
+    return curve, final
+
+
+def plan_for_trainer(trainer, started: float) -> BudgetPlan:
+    """The BudgetPlan of a set-up trainer whose config has a time_budget; `started`: time.perf_counter()
+    when the run began (the probe's and the estimate's own time count as spent). Nothing is changed."""
+    import time
+
+    cfg = trainer.config
+    step_seconds = probe_step_seconds(trainer)
+    curve, final = evaluation_seconds(trainer)
+    plan = plan_steps(parse_duration(cfg.time_budget), time.perf_counter() - started, step_seconds, curve + final,
+                      cfg.steps, step_growth(cfg.strategy.name))
+    plan.final_evaluation_seconds = final
+    return plan
+
+
+def guard_for(plan: BudgetPlan) -> BudgetGuard:
+    """The guard of a planned run: the last step must end before the budget less reserve and final evaluation
+    (seconds since the run began)."""
+    return BudgetGuard(plan.budget_seconds * (1.0 - plan.margin) - plan.final_evaluation_seconds)
+
+
+class RunPace:
+    """The whole run's clock during training: the budget guard, the ETA of the whole run (training and
+    the final evaluation) and, without a budget, the one-time warning that a CPU run will be long."""
+
+    def __init__(self, trainer, window: int = 20):
+        import collections
+
+        self.trainer = trainer
+        plan = trainer.budget_plan
+        self.guard = guard_for(plan) if plan is not None else None
+        self.final_seconds = plan.final_evaluation_seconds if plan is not None else 0.0
+        self.marks: collections.deque = collections.deque(maxlen=window + 1)
+        self.warned = False
+
+    def seconds(self) -> float:
+        import time
+
+        return time.perf_counter() - self.trainer.started
+
+    def pace(self) -> float | None:
+        """Recent seconds per step (curve evaluations included), None before two steps."""
+        if len(self.marks) < 2:
+            return None
+        (s0, t0), (s1, t1) = self.marks[0], self.marks[-1]
+        return (t1 - t0) / max(s1 - s0, 1)
+
+    def eta(self) -> str:
+        pace = self.pace()
+        if pace is None:
+            return "?"
+        left = (self.trainer.config.steps - self.marks[-1][0]) * pace + self.final_seconds
+        return format_duration(left)
+
+    def after_step(self, step: int) -> bool:
+        """Record the step; True when the budget says stop now."""
+        now = self.seconds()
+        self.marks.append((step, now))
+        if self.guard is not None:
+            return self.guard.check(step, now)
+        if not self.warned and len(self.marks) == self.marks.maxlen:
+            self.warned = True
+            trainer = self.trainer
+            message = long_run_warning(trainer.config.steps - step, self.pace(), now, trainer.device.type)
+            if message:
+                trainer.log(f"warning: {message}")
+        return False

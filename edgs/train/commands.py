@@ -39,6 +39,13 @@ def _add_common(p: argparse.ArgumentParser) -> None:
                    help="density control: edgs (no densification, the EDGS schedule; 'none' is its old name), "
                         f"3dgs (gsplat DefaultStrategy), mcmc (default: {d.strategy.name})")
     p.add_argument("--steps", type=int, default=None, help=f"optimisation steps (default: {d.steps})")
+    p.add_argument("--time-budget", default=None,
+                   help="e.g. 10m, 90s, 1h30m: init + training + evaluation end within it; the run measures its "
+                        "step time and chooses --steps (at most the given or default steps) and the scaled "
+                        "schedule (default: no budget)")
+    p.add_argument("--coarse-to-fine", type=float, default=None, metavar="FRACTION",
+                   help="render the first FRACTION of the steps at 1/4 then 1/2 resolution (default: "
+                        f"{d.coarse_fraction}, off)")
     p.add_argument("--data-factor", type=int, default=None,
                    help="image downscale factor (default: 1, or the largest images_N/ of a COLMAP / LLFF scene "
                         "without images/)")
@@ -119,7 +126,8 @@ def config_from_args(args, base=None):
         top["scene_format"] = args.format
     for flag, key in (("steps", "steps"), ("data_factor", "data_factor"), ("seed", "seed"), ("device", "device"),
                       ("scale_schedule", "scale_schedule"), ("random_background", "random_background"),
-                      ("checkpoint_every", "checkpoint_every"), ("background", "background")):
+                      ("checkpoint_every", "checkpoint_every"), ("background", "background"),
+                      ("time_budget", "time_budget"), ("coarse_to_fine", "coarse_fraction")):
         if getattr(args, flag, None) is not None:
             top[key] = getattr(args, flag)
     if getattr(args, "init", None):
@@ -150,7 +158,25 @@ def config_from_args(args, base=None):
         overrides["eval"] = evals
     if getattr(args, "strategy", None):
         overrides["strategy"] = {"name": args.strategy}
-    return merge(config, overrides, "command line")
+    config = merge(config, overrides, "command line")
+    _check_run_options(config)
+    return config
+
+
+def _check_run_options(config) -> None:
+    """Refuse a time budget or coarse-to-fine setting that cannot work, naming the flag."""
+    from edgs.train.budget import parse_duration
+    from edgs.train.resolution import ResolutionSchedule
+
+    if config.time_budget:
+        try:
+            parse_duration(config.time_budget)
+        except ValueError as exc:
+            raise EdgsError(f"--time-budget: {exc}") from exc
+    try:
+        ResolutionSchedule(tuple(config.coarse_levels), config.coarse_fraction)
+    except ValueError as exc:
+        raise EdgsError(f"--coarse-to-fine: {exc}") from exc
 
 
 def cmd_train(args) -> int:

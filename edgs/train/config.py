@@ -181,6 +181,13 @@ class TrainConfig:
     checkpoint_every: int = 1_000
     keep_checkpoints: int = 1
     log_every: int = 10
+    # "10m", "90s", "1h30m" or seconds: init + training + evaluation end within it (the step count is
+    # chosen from measured step times, edgs.train.budget); "" = no budget (`steps` as given)
+    time_budget: str = ""
+    # coarse-to-fine: the first `coarse_fraction` of the steps render at the reduced `coarse_levels`
+    # (downscale factors, coarsest first, ending at 1), split evenly; 0 = off (edgs.train.resolution)
+    coarse_fraction: float = 0.0
+    coarse_levels: list[int] = field(default_factory=lambda: [4, 2, 1])
     init: InitSpec = field(default_factory=InitSpec)
     optim: OptimConfig = field(default_factory=OptimConfig)
     loss: LossConfig = field(default_factory=LossConfig)

@@ -30,6 +30,8 @@ from edgs.train.config import TrainConfig, save_config, to_dict
 from edgs.train.initial import from_world, initial_gaussians, pad_sh, seed_everything
 from edgs.train.losses import photometric_loss
 from edgs.train.rendering import gaussians_to_params, params_to_gaussians, render
+from edgs.train.resolution import LevelImages, ResolutionSchedule
+from edgs.train.budget import RunPace
 from edgs.train.state import TrainState, build_optimizers
 from edgs.train.strategies import build_strategy
 
@@ -63,6 +65,9 @@ class Trainer:
         self.state: TrainState | None = None  # set by setup()
         self.last_checkpoint: Path | None = None
         self._stop_requested = False
+        self.started = time.perf_counter()  # the time budget counts from here
+        self.budget_plan = None             # edgs.train.budget.BudgetPlan when config.time_budget is set
+        self.stopped_by_budget: int | None = None
 
     # the parts of the state that callers read
     @property
@@ -99,8 +104,22 @@ class Trainer:
             self.log(f"resumed from {checkpoint} at step {self.step}")
         else:
             self.state = self._initial_state()
+        self.levels = LevelImages(self.train_images, [self.scene.cameras[i] for i in self.scene.train_ids])
+        self.resolution = ResolutionSchedule(tuple(cfg.coarse_levels), cfg.coarse_fraction)
+        if cfg.time_budget and checkpoint is None:
+            self._plan_budget()
         self.strategy.check_sanity(self.params, self.state.optimizers)
         save_config(cfg, self.out / run_folder.CONFIG_FILE)
+
+    def _plan_budget(self) -> None:
+        """Measure the step and evaluation times, then set config.steps so that the run fits its budget
+        (the schedules follow the chosen steps); the strategy is rebuilt for them."""
+        from edgs.train.budget import plan_for_trainer
+
+        self.budget_plan = plan_for_trainer(self, self.started)
+        self.config.steps = self.budget_plan.steps
+        self.strategy = build_strategy(self.config)
+        self.log(self.budget_plan.describe())
 
     def _load_scene(self) -> None:
         with self.timer("load"):
@@ -158,8 +177,7 @@ class Trainer:
         """One optimiser + strategy step on the next training view; returns its loss, PSNR and loss parts."""
         cfg, state, params = self.config, self.state, self.state.params
         view = state.next_view(len(self.train_images))
-        camera = self.scene.cameras[self.scene.train_ids[view]]
-        target = self.train_images[view]
+        camera, target = self.levels.get(view, self.resolution.factor(step, cfg.steps))
         sh_degree = schedules.sh_degree_at(step, cfg.sh_degree, cfg.scaled_step(cfg.sh_degree_interval))
         lr = self.means_lr(step)
         for group in state.optimizers["means"].param_groups:
@@ -266,6 +284,7 @@ class Trainer:
             bar = tqdm(total=cfg.steps, initial=state.step, desc="train", dynamic_ncols=True)
         if not state.history and state.step == 0 and 0 not in eval_steps:
             self._record(0)
+        pace = self._pace = RunPace(self)
         with self._sigint_checkpoints():
             while state.step < end:
                 t0 = time.perf_counter()
@@ -277,9 +296,14 @@ class Trainer:
                 state.loss_sum += stats["loss"]
                 state.loss_count += 1
                 self._after_step(state.step, stats, eval_steps, bar)
+                if pace.after_step(state.step):
+                    self.stopped_by_budget = state.step
+                    self.log(f"time budget: stopping after step {state.step} of {cfg.steps} (the measured pace "
+                             "would overrun the budget)")
+                    break
         if bar is not None:
             bar.close()
-        if state.step < cfg.steps:
+        if state.step < cfg.steps and self.stopped_by_budget is None:
             self.checkpoint()
             return None
         return self.finish()
@@ -299,7 +323,8 @@ class Trainer:
         if bar is not None:
             bar.update(1)
             if step % max(1, cfg.log_every) == 0:
-                bar.set_postfix(loss=f"{stats['loss']:.4f}", psnr=f"{stats['psnr']:.2f}", n=len(self.params["means"]))
+                bar.set_postfix(loss=f"{stats['loss']:.4f}", psnr=f"{stats['psnr']:.2f}", n=len(self.params["means"]),
+                                run_eta=self._pace.eta())
         if self._stop_requested:
             path = self.checkpoint()
             if bar is not None:
@@ -340,6 +365,9 @@ class Trainer:
                    "total": state.init_seconds + state.train_seconds, "stages": dict(self.timer.seconds)}
         metrics = outputs.run_metrics(result, counts, seconds, labels, state.init_info,
                                       outputs.convergence_note(len(self.convergence_views())))
+        if self.budget_plan is not None:
+            metrics["time_budget"] = {**self.budget_plan.as_dict(), "stopped_early_at": self.stopped_by_budget,
+                                      "elapsed_seconds": time.perf_counter() - self.started}
         run_folder.write_metrics(self.out, metrics)
         self.log(self.timer.summary())
         return metrics
