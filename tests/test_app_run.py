@@ -33,6 +33,12 @@ def test_run_on_a_posed_scene_trains_and_renders(tmp_path, capsys):
     reader.close()
     assert len(frames) == 5 and frames[0].shape == (48, 64, 3)
     assert frames[0].std() > 1  # something was rendered (not a blank frame)
+    # the plan for a CPU: printed, recorded, and the trainer ran under what was left of the 10 minutes
+    assert "run plan:" in out and "budget_seconds: 600.0 (CPU" in out and "held out" in out
+    summary = json.loads((run / "run_summary.json").read_text())
+    assert summary["plan"]["budget_seconds"] == 600 and summary["plan"]["video_frames"] == 5
+    assert metrics["time_budget"]["limited_by"] == "steps" and metrics["time_budget"]["budget_seconds"] < 600
+    assert set(summary["seconds"]) >= {"init", "training", "evaluation", "video", "total"}
 
 
 def test_has_poses_tells_scenes_from_photo_folders(tmp_path):
@@ -71,3 +77,24 @@ def test_run_on_photos_goes_through_sfm(tmp_path, capsys):
     metrics = json.loads((run / "metrics.json").read_text())
     assert metrics["steps"] == 5 and metrics["initial_gaussians"] == report["num_points3d"]
     assert (run / "video.mp4").is_file()
+
+
+def test_the_cpu_plan_sets_resolution_init_size_and_budget_unless_given(tmp_path):
+    from edgs.app.plan import plan_run
+    from edgs.app.run import RunClock, _train_config
+    from edgs.scene.synthetic import write_scene
+    from edgs.train.config import TrainConfig
+
+    write_scene(tmp_path / "gen", n_views=10, width=64, height=48, seed=0, formats=("colmap",))
+    scene_dir = tmp_path / "gen" / "colmap"
+    plan = plan_run("cpu")
+    plan.long_side = 32  # as if the images were 16x the CPU's 512 px
+    config = _train_config(TrainConfig(), scene_dir, "colmap", tmp_path / "run", plan, RunClock(600, 3), "orbit")
+    assert config.data_factor == 2 and plan.reasons["data_factor"].startswith("2 (training at 32x24)")
+    train_views = 8  # 10 views, every 8th held out
+    assert config.init.edgs["num_references"] == train_views
+    assert config.init.edgs["samples_per_reference"] == 100  # 0.4 x 32 x 24 / 8 = 38.4 -> a hundred
+    assert 570 <= float(config.time_budget.rstrip("s")) <= 587  # 600 s less the video's 13.5 s reserve
+    given = _train_config(TrainConfig(data_factor=1), scene_dir, "colmap", tmp_path / "run",
+                          plan_run("cpu", {"budget_seconds": 0}), RunClock(None, 3), None)
+    assert given.data_factor == 1 and given.time_budget == ""

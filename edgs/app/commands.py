@@ -10,10 +10,13 @@ from edgs.errors import EdgsError
 
 def _add_sfm_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("structure from motion")
-    g.add_argument("--frames", type=int, default=60, help="video input: number of frames to pick (default 60)")
+    g.add_argument("--frames", type=int, default=None,
+                   help="video input: number of frames to pick (default: 60; `edgs run` on a CPU: 40)")
     g.add_argument("--matcher", default="auto", choices=["auto", "exhaustive", "sequential"],
                    help="feature matching (auto: exhaustive for small photo sets, sequential for videos)")
-    g.add_argument("--max-image-size", type=int, default=1600, help="longest side SIFT sees (default 1600)")
+    g.add_argument("--max-image-size", type=int, default=None,
+                   help="longest side SIFT sees (default: 1600; `edgs run` on a CPU: 1024, and video frames are "
+                        "saved at that size)")
     g.add_argument("--max-features", type=int, default=8192, help="SIFT features per image (default 8192)")
     g.add_argument("--dsp", action="store_true", help="domain-size-pooled SIFT (weak texture; slower)")
     g.add_argument("--peak-threshold", type=float, default=0.0066667,
@@ -36,7 +39,7 @@ def _sfm_config(args):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             raise EdgsError(f"--{name.replace('_', '-')} must be at least 1")
     return SfmConfig(
-        max_image_size=args.max_image_size, max_num_features=args.max_features, domain_size_pooling=args.dsp,
+        max_image_size=args.max_image_size or SfmConfig.max_image_size, max_num_features=args.max_features, domain_size_pooling=args.dsp,
         peak_threshold=args.peak_threshold, matcher=args.matcher, camera_model=args.camera_model,
         camera_params=args.camera_params, refine_principal_point=args.refine_principal_point,
         single_camera=not args.per_image_camera, min_registered=args.min_registered, num_threads=args.threads,
@@ -66,7 +69,8 @@ def add_parser(subparsers) -> None:
     run.add_argument("--format", default=None, help="scene format when INPUT is a posed scene (default: detect it)")
     run.add_argument("--video-path", default="orbit", choices=["orbit", "spiral", "train", "none"],
                      help="camera path of the result video (none: no video)")
-    run.add_argument("--video-frames", type=int, default=120, help="frames of the result video")
+    run.add_argument("--video-frames", type=int, default=None,
+                     help="frames of the result video (default: 120; on a CPU 90)")
     run.add_argument("--fps", type=float, default=30.0, help="frame rate of the result video")
     _add_sfm_options(run)
     add_train_options(run.add_argument_group("training"))
@@ -108,7 +112,7 @@ def cmd_sfm(args) -> int:
         scene = load_scene(args.input, format=args.format, data_factor=args.data_factor)
         report = triangulate_known_poses(scene, args.out, config, source=args.input)
     else:
-        report = sfm_from_input(args.input, args.out, config, num_frames=args.frames)
+        report = sfm_from_input(args.input, args.out, config, num_frames=args.frames or 60)
     if args.json:
         from dataclasses import asdict
 
@@ -120,17 +124,27 @@ def cmd_sfm(args) -> int:
 
 
 def cmd_run(args) -> int:
+    from edgs.app.plan import plan_run
     from edgs.app.run import print_summary, run_pipeline
+    from edgs.device import pick_device
+    from edgs.train.budget import parse_duration
     from edgs.train.commands import config_from_args
 
-    if args.video_frames < 1:
+    if args.video_frames is not None and args.video_frames < 1:
         raise EdgsError("--video-frames must be at least 1")
     args_for_train = argparse.Namespace(**{k: v for k, v in vars(args).items() if k not in ("input", "out", "format")})
     train_config = config_from_args(args_for_train)
+    budget = None  # not given: the plan's
+    if args.time_budget is not None:
+        budget = parse_duration(train_config.time_budget) if train_config.time_budget else 0  # 0: no budget
+    user = {"budget_seconds": budget, "num_frames": args.frames, "sift_max_image_size": args.max_image_size,
+            "video_frames": args.video_frames, "num_references": args.init_refs,
+            "samples_per_reference": args.init_samples}
+    plan = plan_run(pick_device(train_config.device).type, user)
     summary = run_pipeline(
-        args.input, args.out, train_config, sfm_config=_sfm_config(args), num_frames=args.frames,
-        scene_format=args.format, video_path=None if args.video_path == "none" else args.video_path,
-        video_frames=args.video_frames, fps=args.fps, progress=not getattr(args, "quiet", False),
+        args.input, args.out, train_config, sfm_config=_sfm_config(args), plan=plan, scene_format=args.format,
+        video_path=None if args.video_path == "none" else args.video_path, fps=args.fps,
+        progress=not getattr(args, "quiet", False),
     )
     print_summary(summary)
     return 0

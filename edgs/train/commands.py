@@ -21,6 +21,9 @@ def _steps_list(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(f"expected step numbers like 1000,7000: {text}") from exc
 
 
+NO_BUDGET = ("0", "none", "off")  # --time-budget values that switch a budget off (edgs run's CPU default)
+
+
 def _add_common(p: argparse.ArgumentParser) -> None:
     """The training flags of `edgs train` and `edgs run`. Their defaults are None ("not given": the --config
     file's or TrainConfig's value applies), so each help states TrainConfig's default itself."""
@@ -42,7 +45,7 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--time-budget", default=None,
                    help="e.g. 10m, 90s, 1h30m: init + training + evaluation end within it; the run measures its "
                         "step time and chooses --steps (at most the given or default steps) and the scaled "
-                        "schedule (default: no budget)")
+                        "schedule (default: none for `edgs train`; `edgs run` on a CPU: 10m; 0 or none: off)")
     p.add_argument("--coarse-to-fine", type=float, default=None, metavar="FRACTION",
                    help="render the first FRACTION of the steps at 1/4 then 1/2 resolution (default: "
                         f"{d.coarse_fraction}, off)")
@@ -130,6 +133,8 @@ def config_from_args(args, base=None):
                       ("time_budget", "time_budget"), ("coarse_to_fine", "coarse_fraction")):
         if getattr(args, flag, None) is not None:
             top[key] = getattr(args, flag)
+    if str(top.get("time_budget", "")).strip().lower() in NO_BUDGET:
+        top["time_budget"] = ""
     if getattr(args, "init", None):
         spec = args.init
         if spec.startswith("ply:"):
