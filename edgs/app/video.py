@@ -99,7 +99,7 @@ def _decode(video: Path, total: int, desc: str):
         raise SceneError(f"{video}: cannot decode this video ({_first_line(exc)})") from exc
     decoded = 0
     try:
-        for frame in tqdm(reader, total=total, desc=desc, unit="frame", leave=False):
+        for frame in tqdm(reader, total=total, desc=desc, unit="frame", leave=False, disable=None):  # off without a tty
             if decoded >= total:
                 break
             decoded += 1
