@@ -61,8 +61,8 @@ def remove_gaussians(params: Params, optimizers: dict, remove: torch.Tensor) -> 
     n_removed = int(remove.sum())
     if n_removed == 0:
         return 0
-    keep = ~remove
-    replace_params(params, optimizers, lambda _n, p: p[keep], lambda _k, v: v[keep])
+    keep = torch.nonzero(~remove).squeeze(1)  # once, not per tensor (a bool index runs nonzero each time)
+    replace_params(params, optimizers, lambda _n, p: p.index_select(0, keep), lambda _k, v: v.index_select(0, keep))
     return n_removed
 
 
