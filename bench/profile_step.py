@@ -6,7 +6,7 @@ binning + compositing, their backwards, fused SSIM), the loss's torch ops, the o
 activations / concatenations around the rasteriser ("glue") and the strategy.
 
     OMP_WAIT_POLICY=PASSIVE .venv/bin/python bench/profile_step.py --scene ../shared/scenes/fern \
-        --data-factor 8 --ply runs/.../point_cloud.ply --strategy none --steps 10
+        --data-factor 8 --ply runs/.../point_cloud.ply --strategy edgs --steps 10
 
 --ply starts from a saved state (a run's point_cloud.ply, world frame); without it the run's own init
 (--init edgs|sfm|random) is the state, as at step 0. --at STEP sets the schedule step the profiled
@@ -83,7 +83,7 @@ def enclosing_stage(event) -> str:
 
 
 def main(argv=None):
-    from edgs.train.config import TrainConfig
+    from edgs.train.config import STRATEGY_ALIASES, TrainConfig
     from edgs.train.trainer import Trainer
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -91,7 +91,7 @@ def main(argv=None):
     ap.add_argument("--data-factor", type=int, default=None)
     ap.add_argument("--ply", default="", help="start from this state (world-frame .ply)")
     ap.add_argument("--init", default="edgs", help="without --ply: edgs, sfm or random")
-    ap.add_argument("--strategy", default="none")
+    ap.add_argument("--strategy", default="edgs", help="edgs, 3dgs or mcmc")
     ap.add_argument("--at", type=int, default=0, help="schedule step of the profiled steps")
     ap.add_argument("--steps", type=int, default=10)
     ap.add_argument("--warmup", type=int, default=3)
@@ -102,7 +102,7 @@ def main(argv=None):
                          out=tempfile.mkdtemp(prefix="edgs-profile-"))
     config.init.method = "ply" if args.ply else args.init
     config.init.ply_path = args.ply
-    config.strategy.name = args.strategy
+    config.strategy.name = STRATEGY_ALIASES.get(args.strategy, args.strategy)
     config.strategy.default.refine_start_iter = 10**9  # no refinement while profiling
     config.strategy.mcmc.refine_start_iter = 10**9
     trainer = Trainer(config, progress=False, log=lambda *a, **k: None)
