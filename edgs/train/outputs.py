@@ -20,9 +20,11 @@ CONVERGENCE_COLUMNS = ["step", "seconds", "loss", "psnr", "ssim", "num_gaussians
 # -- the convergence curve ------------------------------------------------------------
 def eval_steps(config: TrainConfig) -> set[int]:
     """Steps after which the curve gets a row: config.eval.steps (exact, never scaled), every
-    config.eval.every steps (-1: steps // 20) and the last step."""
+    config.eval.every steps (-1: steps // 20, or steps // 10 under a time budget, whose evaluations
+    come out of the training time) and the last step."""
     steps = {int(s) for s in config.eval.steps if 0 < s <= config.steps}
-    every = config.eval.every if config.eval.every >= 0 else max(1, config.steps // 20)
+    points = 10 if config.time_budget else 20
+    every = config.eval.every if config.eval.every >= 0 else max(1, config.steps // points)
     if every > 0:
         steps |= set(range(every, config.steps + 1, every))
     steps.add(config.steps)
