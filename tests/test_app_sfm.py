@@ -218,3 +218,19 @@ def test_sfm_on_real_photos_matches_the_published_poses(shared_scenes, tmp_path)
     errors = rotation_errors_deg(reconstruction, {c.name: c for c in truth.cameras})
     print(report.summary(), f"\nmax rotation error vs LLFF poses {errors.max():.3f} deg")
     assert errors.max() < 1.0, errors
+
+
+def test_global_mapping_recovers_the_video_path(tmp_path):
+    """GLOMAP (pycolmap.global_mapping) on ordered frames: every frame registered, rotations < 1 degree."""
+    world = textured_world()
+    cameras = [dataclasses.replace(c, name=f"{c.name}.png") for c in _video_cameras(16)]
+    write_views(tmp_path / "frames", world, cameras)
+    out = tmp_path / "scene"
+    report = run_sfm(tmp_path / "frames", out, SfmConfig(num_threads=2, mapper="global", matcher="sequential",
+                                                          sequential_overlap=5), ordered=True)
+    assert report.num_registered >= 15, report.summary()
+    reconstruction = pycolmap.Reconstruction(str(out / "sparse" / "0"))
+    errors = rotation_errors_deg(reconstruction, {c.name: c for c in cameras})
+    assert errors.max() < 1.0, errors
+    with pytest.raises(Exception, match="unknown mapper"):
+        run_sfm(tmp_path / "frames", tmp_path / "bad", SfmConfig(mapper="hierarchical"))

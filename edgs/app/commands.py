@@ -14,6 +14,8 @@ def _add_sfm_options(p: argparse.ArgumentParser) -> None:
                    help="video input: number of frames to pick (default: 60; `edgs run` on a CPU: 40)")
     g.add_argument("--matcher", default="auto", choices=["auto", "exhaustive", "sequential"],
                    help="feature matching (auto: exhaustive for small photo sets, sequential for videos)")
+    g.add_argument("--mapper", default="incremental", choices=["incremental", "global"],
+                   help="incremental (COLMAP) or global (GLOMAP: global positioning, often faster on many frames)")
     g.add_argument("--max-image-size", type=int, default=None,
                    help="longest side SIFT sees (default: 1600; `edgs run` on a CPU: 1024, and video frames are "
                         "saved at that size)")
@@ -40,7 +42,7 @@ def _sfm_config(args):
             raise EdgsError(f"--{name.replace('_', '-')} must be at least 1")
     return SfmConfig(
         max_image_size=args.max_image_size or SfmConfig.max_image_size, max_num_features=args.max_features, domain_size_pooling=args.dsp,
-        peak_threshold=args.peak_threshold, matcher=args.matcher, camera_model=args.camera_model,
+        peak_threshold=args.peak_threshold, matcher=args.matcher, mapper=args.mapper, camera_model=args.camera_model,
         camera_params=args.camera_params, refine_principal_point=args.refine_principal_point,
         single_camera=not args.per_image_camera, min_registered=args.min_registered, num_threads=args.threads,
         seed=args.sfm_seed,

@@ -33,7 +33,7 @@ from edgs.scene.sfm_pycolmap import (
     choose_matcher,
     extract_features,
     extraction_options,
-    incremental_mapping,
+    mapping,
     known_reconstruction,
     match,
     pipeline_options,
@@ -57,6 +57,7 @@ class SfmConfig:
         peak_threshold: SIFT contrast threshold (lower -> more features on weak texture).
         matcher: "auto" (exhaustive for photos; for video frames exhaustive up to
             `exhaustive_max_images` frames, sequential above), "exhaustive" or "sequential".
+        mapper: "incremental" (COLMAP) or "global" (GLOMAP, pycolmap.global_mapping).
         sequential_overlap: neighbours matched per frame by the sequential matcher.
         exhaustive_max_images: "auto" matches more video frames than this sequentially.
         camera_model: COLMAP model fitted during mapping (SIMPLE_RADIAL, OPENCV, PINHOLE...).
@@ -78,6 +79,7 @@ class SfmConfig:
     domain_size_pooling: bool = False
     peak_threshold: float = 0.0066667
     matcher: str = "auto"
+    mapper: str = "incremental"
     sequential_overlap: int = 10
     exhaustive_max_images: int = 40
     camera_model: str = "SIMPLE_RADIAL"
@@ -206,7 +208,7 @@ def run_sfm(
         extract_features(database, image_dir, names, sizes, config)
         progress(f"{matcher} matching")
         match(database, config, matcher)
-        best = incremental_mapping(database, image_dir, work / "sparse", config, where, len(names))
+        best = mapping(database, image_dir, work / "sparse", config, where, len(names))
         n_reg = best.num_reg_images()
         model_dir = work / "model"
         model_dir.mkdir()
@@ -221,7 +223,7 @@ def run_sfm(
             num_registered=n_reg, registered_fraction=n_reg / len(names),
             mean_reprojection_error_px=stats["mean_reprojection_error_px"], num_points3d=stats["num_points3d"],
             mean_track_length=stats["mean_track_length"], seconds=time.perf_counter() - start,
-            unregistered=sorted(set(names) - set(stats["registered"])), video=None if video_info is None else {k: v for k, v in video_info.items() if k != "scores"},
+            unregistered=sorted(set(names) - set(stats["registered"])), video=None if video_info is None else {k: v for k, v in video_info.items() if k not in ("scores", "motion")},
         )
         report.write(stage / "sfm_report.json")
         if video_info is not None:

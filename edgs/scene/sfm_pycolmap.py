@@ -100,17 +100,28 @@ def extract_features(database: Path, image_dir: Path, names: list[str], sizes, c
     )
 
 
-def incremental_mapping(database: Path, image_dir: Path, sparse: Path, config: SfmConfig, where, n_images: int):
-    """The reconstruction with the most registered images; SceneError when it has fewer than config.min_registered."""
+def mapping(database: Path, image_dir: Path, sparse: Path, config: SfmConfig, where, n_images: int):
+    """The reconstruction with the most registered images, by config.mapper: "incremental" (COLMAP's
+    incremental mapper) or "global" (GLOMAP's global positioning + bundle adjustment, usually faster on
+    many frames); SceneError when it has fewer than config.min_registered images."""
     import pycolmap
 
-    progress("incremental mapping")
-    options = pipeline_options(config)
-    options.min_model_size = min(options.min_model_size, max(2, config.min_registered))
-    options.ba_refine_principal_point = bool(config.refine_principal_point)
-    options.ba_refine_focal_length = bool(config.refine_intrinsics)
-    options.ba_refine_extra_params = bool(config.refine_intrinsics)
-    models = pycolmap.incremental_mapping(database, image_dir, sparse, options=options)
+    if config.mapper not in ("incremental", "global"):
+        raise SceneError(f"unknown mapper '{config.mapper}' (incremental, global)")
+    progress(f"{config.mapper} mapping")
+    if config.mapper == "global":
+        options = pycolmap.GlobalPipelineOptions()
+        options.num_threads = int(config.num_threads)
+        options.random_seed = int(config.seed)
+        options.min_model_size = min(options.min_model_size, max(2, config.min_registered))
+        models = pycolmap.global_mapping(database, image_dir, sparse, options=options)
+    else:
+        options = pipeline_options(config)
+        options.min_model_size = min(options.min_model_size, max(2, config.min_registered))
+        options.ba_refine_principal_point = bool(config.refine_principal_point)
+        options.ba_refine_focal_length = bool(config.refine_intrinsics)
+        options.ba_refine_extra_params = bool(config.refine_intrinsics)
+        models = pycolmap.incremental_mapping(database, image_dir, sparse, options=options)
     best = max(models.values(), key=lambda r: r.num_reg_images(), default=None)
     n_reg = 0 if best is None else best.num_reg_images()
     if n_reg < config.min_registered:
