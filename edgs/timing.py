@@ -25,3 +25,19 @@ class StageTimer:
         total = sum(self.seconds.values()) or 1.0
         lines = [f"  {name:<12s} {sec:9.2f} s  {100 * sec / total:5.1f} %" for name, sec in self.seconds.items()]
         return "time per stage:\n" + "\n".join(lines)
+
+
+def process_seconds() -> float:
+    """Wall seconds since this process started (Linux /proc; 0.0 where unavailable), so that a run's
+    clock includes the interpreter's start and the imports."""
+    import os
+    import time
+
+    try:
+        with open("/proc/self/stat") as f:
+            start_ticks = float(f.read().rsplit(")", 1)[1].split()[19])
+        with open("/proc/uptime") as f:
+            uptime = float(f.read().split()[0])
+        return max(0.0, uptime - start_ticks / os.sysconf("SC_CLK_TCK"))
+    except (OSError, ValueError, IndexError):
+        return 0.0

@@ -94,7 +94,8 @@ def test_the_cpu_plan_sets_resolution_init_size_and_budget_unless_given(tmp_path
     train_views = 8  # 10 views, every 8th held out
     assert config.init.edgs["num_references"] == train_views
     assert config.init.edgs["samples_per_reference"] == 100  # 0.4 x 32 x 24 / 8 = 38.4 -> a hundred
-    assert 570 <= float(config.time_budget.rstrip("s")) <= 587  # 600 s less the video's 13.5 s reserve
+    assert 540 <= float(config.time_budget.rstrip("s")) <= 600  # what is left of the 600 s (imports count)
+    assert config.time_budget_renders == plan.video_frames  # the trainer keeps time for the video
     given = _train_config(TrainConfig(data_factor=1), scene_dir, "colmap", tmp_path / "run",
                           plan_run("cpu", {"budget_seconds": 0}), RunClock(None, 3), None)
     assert given.data_factor == 1 and given.time_budget == ""

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import time
 from pathlib import Path
 
 from edgs.errors import EdgsError
@@ -129,6 +130,7 @@ def cmd_run(args) -> int:
     from edgs.app.plan import plan_run
     from edgs.app.run import print_summary, run_pipeline
     from edgs.device import pick_device
+    from edgs.timing import process_seconds
     from edgs.train.budget import parse_duration
     from edgs.train.commands import config_from_args
 
@@ -146,7 +148,7 @@ def cmd_run(args) -> int:
     summary = run_pipeline(
         args.input, args.out, train_config, sfm_config=_sfm_config(args), plan=plan, scene_format=args.format,
         video_path=None if args.video_path == "none" else args.video_path, fps=args.fps,
-        progress=not getattr(args, "quiet", False),
+        progress=not getattr(args, "quiet", False), started=time.perf_counter() - process_seconds(),
     )
     print_summary(summary)
     return 0

@@ -55,10 +55,10 @@ def sfm_from_input(source: str | Path, out_dir: str | Path, config=None, num_fra
 class RunClock:
     """The whole run's clock: stage headers with the time used and, under a budget, the time left."""
 
-    def __init__(self, budget_seconds: float | None, total_stages: int):
+    def __init__(self, budget_seconds: float | None, total_stages: int, started: float | None = None):
         self.budget = budget_seconds
         self.total = total_stages
-        self.start = time.perf_counter()
+        self.start = time.perf_counter() if started is None else started  # time.perf_counter() units
         self.seconds: dict[str, float] = {}
 
     def elapsed(self) -> float:
@@ -78,10 +78,11 @@ class RunClock:
 
 def run_pipeline(source: str | Path, out: str | Path, train_config, sfm_config=None, plan=None,
                  scene_format: str | None = None, video_path: str | None = "orbit", fps: float = 30.0,
-                 progress: bool = True) -> dict:
+                 progress: bool = True, started: float | None = None) -> dict:
     """The whole pipeline; returns a summary dict (also printed by the CLI and written to
     RUN/run_summary.json). train_config: a TrainConfig (its scene and out are set here); plan: an
-    edgs.app.plan.RunPlan (default: the plan for the machine's device)."""
+    edgs.app.plan.RunPlan (default: the plan for the machine's device); started: time.perf_counter() at
+    which the budget's clock began (default: now; the CLI passes its process start)."""
     from edgs.app.plan import plan_run
     from edgs.device import pick_device
     from edgs.io.files import write_json
@@ -92,7 +93,7 @@ def run_pipeline(source: str | Path, out: str | Path, train_config, sfm_config=N
     device = pick_device(train_config.device)
     plan = plan or plan_run(device.type)
     out.mkdir(parents=True, exist_ok=True)
-    clock = RunClock(plan.budget_seconds, 3 if video_path else 2)
+    clock = RunClock(plan.budget_seconds, 3 if video_path else 2, started)
     print("run plan:\n  " + "\n  ".join(plan.lines()), flush=True)
     summary: dict = {"input": str(source), "run": str(out), "plan": plan.as_dict()}
 
@@ -179,10 +180,9 @@ def _train_config(train_config, scene_dir: Path, scene_format, out: Path, plan, 
     edgs = dict(config.init.edgs)
     edgs.update({k: v for k, v in (("num_references", refs), ("samples_per_reference", samples)) if v is not None})
     config = dataclasses.replace(config, init=dataclasses.replace(config.init, edgs=edgs))
-    if plan.budget_seconds is not None:
-        reserve = 0.15 * plan.video_frames if video_path else 0.0  # the result video, ~0.15 s a frame on a CPU
-        left = max(30.0, clock.left() - reserve)
-        config = dataclasses.replace(config, time_budget=f"{left:.0f}s")
+    if plan.budget_seconds is not None:  # the trainer measures a render and keeps time for the video too
+        config = dataclasses.replace(config, time_budget=f"{max(30.0, clock.left()):.0f}s",
+                                     time_budget_renders=plan.video_frames if video_path else 0)
     return config
 
 

@@ -166,6 +166,7 @@ def evaluation_seconds(trainer) -> tuple[float, float]:
     cfg = trainer.config
     curve = len(outputs.eval_steps(cfg)) * len(trainer.convergence_views()) * per_view
     final = len(scene.test_ids) * per_view * (2.0 if cfg.eval.lpips_weights else 1.3) + 3.0
+    final += cfg.time_budget_renders * per_view  # e.g. the video edgs run renders afterwards
     return curve, final
 
 

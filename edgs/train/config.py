@@ -184,6 +184,7 @@ class TrainConfig:
     # "10m", "90s", "1h30m" or seconds: init + training + evaluation end within it (the step count is
     # chosen from measured step times, edgs.train.budget); "" = no budget (`steps` as given)
     time_budget: str = ""
+    time_budget_renders: int = 0  # renders after the run that the budget must also hold (edgs run's video)
     # coarse-to-fine: the first `coarse_fraction` of the steps render at the reduced `coarse_levels`
     # (downscale factors, coarsest first, ending at 1), split evenly; 0 = off (edgs.train.resolution)
     coarse_fraction: float = 0.0
