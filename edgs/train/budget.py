@@ -129,9 +129,9 @@ PROBE_STEPS = 5
 
 
 def probe_step_seconds(trainer, steps: int = PROBE_STEPS) -> float:
-    """Median wall time of `steps` training steps (after one warm-up step), run on a copy of the
-    trainer's state: the state, the RNGs and the stage timer are put back afterwards, so the run that
-    follows is exactly the run `--steps N` would give."""
+    """Median wall time of `steps` training steps (after one warm-up step; each on the run's batch of
+    views), run on a copy of the trainer's state: the state, the RNGs and the stage timer are put back
+    afterwards, so the run that follows is exactly the run `--steps N` would give."""
     import copy
     import statistics
     import time
@@ -172,16 +172,20 @@ def evaluation_seconds(trainer) -> tuple[float, float]:
 
 def plan_for_trainer(trainer, started: float) -> BudgetPlan:
     """The BudgetPlan of a set-up trainer whose config has a time_budget; `started`: time.perf_counter()
-    when the run began (the probe's and the estimate's own time count as spent). Nothing is changed."""
+    when the run began (the probe's and the estimate's own time count as spent). Nothing is changed.
+    The probe measures a step on the run's batch; under torchrun every rank probes (a step is collective),
+    rank 0 estimates the evaluation (it alone evaluates) and every rank takes rank 0's plan."""
     import time
 
-    cfg = trainer.config
+    cfg, parallel = trainer.config, trainer.parallel
     step_seconds = probe_step_seconds(trainer)
-    curve, final = evaluation_seconds(trainer)
-    plan = plan_steps(parse_duration(cfg.time_budget), time.perf_counter() - started, step_seconds, curve + final,
-                      cfg.steps, step_growth(cfg.strategy.name))
-    plan.final_evaluation_seconds = final
-    return plan
+    plan = None
+    if parallel.is_main:
+        curve, final = evaluation_seconds(trainer)
+        plan = plan_steps(parse_duration(cfg.time_budget), time.perf_counter() - started, step_seconds,
+                          curve + final, cfg.steps, step_growth(cfg.strategy.name))
+        plan.final_evaluation_seconds = final
+    return parallel.broadcast(plan)
 
 
 def guard_for(plan: BudgetPlan) -> BudgetGuard:

@@ -42,6 +42,9 @@ def _add_common(p: argparse.ArgumentParser) -> None:
                    help="density control: edgs (no densification, the EDGS schedule; 'none' is its old name), "
                         f"3dgs (gsplat DefaultStrategy), mcmc (default: {d.strategy.name})")
     p.add_argument("--steps", type=int, default=None, help=f"optimisation steps (default: {d.steps})")
+    p.add_argument("--batch-size", type=int, default=None,
+                   help="training views per optimisation step, the loss averaged over them; under torchrun the "
+                        f"global batch, shared out evenly between the processes (default: {d.batch_size})")
     p.add_argument("--time-budget", default=None,
                    help="e.g. 10m, 90s, 1h30m: init + training + evaluation end within it; the run measures its "
                         "step time and chooses --steps (at most the given or default steps) and the scaled "
@@ -127,9 +130,10 @@ def config_from_args(args, base=None):
         top["out"] = str(args.out)
     if getattr(args, "format", None):
         top["scene_format"] = args.format
-    for flag, key in (("steps", "steps"), ("data_factor", "data_factor"), ("seed", "seed"), ("device", "device"),
-                      ("scale_schedule", "scale_schedule"), ("random_background", "random_background"),
-                      ("checkpoint_every", "checkpoint_every"), ("background", "background"),
+    for flag, key in (("steps", "steps"), ("batch_size", "batch_size"), ("data_factor", "data_factor"),
+                      ("seed", "seed"), ("device", "device"), ("scale_schedule", "scale_schedule"),
+                      ("random_background", "random_background"), ("checkpoint_every", "checkpoint_every"),
+                      ("background", "background"),
                       ("time_budget", "time_budget"), ("coarse_to_fine", "coarse_fraction")):
         if getattr(args, flag, None) is not None:
             top[key] = getattr(args, flag)
@@ -173,6 +177,8 @@ def _check_run_options(config) -> None:
     from edgs.train.budget import parse_duration
     from edgs.train.resolution import ResolutionSchedule
 
+    if config.batch_size < 1:
+        raise EdgsError(f"--batch-size must be at least 1, got {config.batch_size}")
     if config.time_budget:
         try:
             parse_duration(config.time_budget)
@@ -185,7 +191,11 @@ def _check_run_options(config) -> None:
 
 
 def cmd_train(args) -> int:
+    """`edgs train`; under torchrun (`torchrun --nproc_per_node N -m edgs train ...`) every process joins the
+    process group and trains its share of each batch, rank 0 writes the run folder and prints the summary."""
+    from edgs.device import pick_device
     from edgs.train.config import load_config
+    from edgs.train.distributed import process_group
     from edgs.train.trainer import train
 
     base = None
@@ -195,12 +205,21 @@ def cmd_train(args) -> int:
     config = config_from_args(args, base)
     if not config.scene:
         raise EdgsError("edgs train: no scene given")
-    if args.viewer:
-        metrics = _train_with_viewer(config, args)
-    else:
-        metrics = train(config, resume=args.resume, progress=not args.quiet)
-    _print_summary(metrics, Path(config.out))
+    with process_group(pick_device(config.device)):
+        if args.viewer and _is_rank_zero():
+            metrics = _train_with_viewer(config, args)
+        else:
+            metrics = train(config, resume=args.resume, progress=not args.quiet)
+    if metrics is not None:  # None: a rank other than 0
+        _print_summary(metrics, Path(config.out))
     return 0
+
+
+def _is_rank_zero() -> bool:
+    """True in one process and on rank 0 of a torchrun launch (the live viewer runs there only)."""
+    from edgs.train.distributed import DataParallel
+
+    return DataParallel.current().is_main
 
 
 def _train_with_viewer(config, args) -> dict:

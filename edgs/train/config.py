@@ -168,7 +168,10 @@ class TrainConfig:
     out: str = ""
     scene_format: str = ""
     data_factor: int | None = None  # None: 1, or the largest images_N/ when there is no images/ (scene loader)
-    steps: int = REFERENCE_STEPS
+    steps: int = REFERENCE_STEPS  # optimiser steps (each on a batch of `batch_size` views)
+    # training views per optimiser step (the loss is the batch's mean); under torchrun the global batch,
+    # shared out evenly between the processes (edgs.train.step, edgs.train.distributed)
+    batch_size: int = 1
     seed: int = 0
     device: str = "auto"
     sh_degree: int = 3

@@ -1,5 +1,5 @@
-"""What a run measures and writes: the convergence curve during training, the exported model and
-metrics.json at the end (file names: edgs.io.run_folder)."""
+"""What a run measures and writes: the convergence curve and checkpoints during training, the exported
+model and metrics.json at the end (file names: edgs.io.run_folder)."""
 from __future__ import annotations
 
 import csv
@@ -62,6 +62,20 @@ def write_convergence(path: str | Path, history: list[dict]) -> None:
         writer.writeheader()
         for row in history:
             writer.writerow({k: ("" if row[k] is None else row[k]) for k in CONVERGENCE_COLUMNS})
+
+
+# -- checkpoints ----------------------------------------------------------------------
+def write_checkpoint(folder: Path, step: int, payload: dict, keep: int) -> Path:
+    """FOLDER/ckpt_<step>.pt (atomic, edgs.io.checkpoint), then drop the oldest beyond the newest `keep`
+    (at least 1); returns the new checkpoint's path."""
+    from edgs.io.checkpoint import save_checkpoint
+
+    path = save_checkpoint(Path(folder) / f"ckpt_{step:07d}.pt", payload)
+    old = sorted(Path(folder).glob("ckpt_*.pt"))
+    for stale in old[: max(0, len(old) - max(1, keep))]:
+        if stale != path:
+            stale.unlink(missing_ok=True)
+    return path
 
 
 # -- the end of a run -----------------------------------------------------------------

@@ -39,7 +39,8 @@ class TrainState:
 
     params: the live Gaussians (edgs.train.rendering layout: log scales, opacity logits), normalised frame.
     optimizers: one Adam per parameter name; strategy_state: the strategy's own dict.
-    order_rng, epoch_order: the training-view order (a fresh permutation per epoch, popped from the end).
+    order_rng, epoch_order: the training-view order (a fresh permutation per epoch, popped from the end;
+    under torchrun every rank holds the same order and trains on its share of each batch).
     step: optimisation steps done. train_seconds / init_seconds: wall time of the steps / of the init.
     initial_count: Gaussians at step 0. history: convergence.csv rows so far.
     loss_sum, loss_count: training losses since the last convergence row. init_info: what the init reported.
@@ -64,6 +65,11 @@ class TrainState:
         if not self.epoch_order:
             self.epoch_order = self.order_rng.permutation(num_views).tolist()
         return self.epoch_order.pop()
+
+    def next_views(self, num_views: int, count: int) -> list[int]:
+        """The next `count` views of the epoch order (one optimiser step's batch); a batch that runs past
+        the end of an epoch continues with the next epoch's permutation. count 1 is `next_view`."""
+        return [self.next_view(num_views) for _ in range(count)]
 
     def payload(self, config_dict: dict) -> dict:
         """The checkpoint content (tensors cloned, RNG states captured now)."""

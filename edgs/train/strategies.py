@@ -186,6 +186,8 @@ class TrainerHooks:
     absgrad: the render fills info["means2d"].absgrad (gsplat's absgrad densification).
     means_lr_cap_until: the position LR is held at its value at this (scaled) step before it; 0: no cap.
     opacity_reg, scale_reg: weights of mean(opacity) and mean(scale) added to the loss; 0: off.
+    share_statistics: under torchrun, fn(sums, maxima) that all-reduces this step's per-Gaussian statistics
+    in place across the ranks (edgs.train.distributed.DataParallel.share_statistics); None in one process.
     """
 
     initial_opacity: float = INITIAL_OPACITY
@@ -193,6 +195,7 @@ class TrainerHooks:
     means_lr_cap_until: int = 0
     opacity_reg: float = 0.0
     scale_reg: float = 0.0
+    share_statistics: Callable | None = None
 
     def set_regularisers(self, config: TrainConfig, opacity_default: float = 0.0, scale_default: float = 0.0):
         """Weights from config.loss; None there means this strategy's default. Returns self."""
@@ -275,6 +278,29 @@ class DefaultStrategy3DGS(DefaultStrategy, TrainerHooks):
         super().step_post_backward(params, optimizers, state, step, info, packed=packed)
         if self.fix_opacity_reset and 0 < step < self.refine_stop_iter and step % self.reset_every == 0:
             reset_opacities(params, optimizers, 2.0 * self.prune_opa)
+
+    def step_pre_backward(self, params, optimizers, state, step, info):
+        """Keep the screen-space gradients of every render of the step (`info`: one render's or a list)."""
+        for one in info if isinstance(info, list) else [info]:
+            super().step_pre_backward(params, optimizers, state, step, one)
+
+    def _update_state(self, params, state, info, packed=False):
+        """gsplat's accumulation of the screen-space gradient norms (grad2d), visibility counts (count) and,
+        when tracked, max radii; `info` is one render's or a batch's list. The renders of a batch (and, under
+        torchrun, the ranks' shares) are accumulated apart, summed over the ranks (max for radii), then added:
+        every rank holds the statistics of the whole batch and takes the same densification decisions."""
+        renders = info if isinstance(info, list) else [info]
+        if len(renders) == 1 and self.share_statistics is None:
+            return super()._update_state(params, state, renders[0], packed=packed)  # one view, one process
+        step = {"grad2d": None, "count": None, "radii": None}
+        for one in renders:
+            super()._update_state(params, step, one, packed=packed)
+        if self.share_statistics is not None:
+            self.share_statistics([step["grad2d"], step["count"]], [] if step["radii"] is None else [step["radii"]])
+        for key in ("grad2d", "count"):
+            state[key] = step[key] if state[key] is None else state[key] + step[key]
+        if step["radii"] is not None:
+            state["radii"] = step["radii"] if state["radii"] is None else torch.maximum(state["radii"], step["radii"])
 
 
 @torch.no_grad()

@@ -3,11 +3,12 @@
 Everything happens in the scene's normalised frame (camera centres around the origin, radius 1);
 the exported .ply is mapped back to the world frame of the input scene. The run folder's files are
 listed in edgs.io.run_folder; the initial Gaussians come from edgs.train.initial, the run's state is
-one edgs.train.state.TrainState, the curve and metrics.json are built in edgs.train.outputs.
+one edgs.train.state.TrainState, the curve and metrics.json are built in edgs.train.outputs, one step on a
+batch of views is edgs.train.step. Under torchrun the ranks train one model together (edgs.train.distributed):
+rank 0 initialises, evaluates and writes every file, all ranks take the same steps.
 """
 from __future__ import annotations
 
-import math
 import signal
 import time
 from contextlib import contextmanager
@@ -21,23 +22,20 @@ from edgs.device import pick_device
 from edgs.errors import EdgsError
 from edgs.gaussians import Gaussians
 from edgs.io import run_folder
-from edgs.io.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
+from edgs.io.checkpoint import latest_checkpoint, load_checkpoint
 from edgs.memory import check_training_memory
 from edgs.scene.scene import resolve_background
 from edgs.timing import StageTimer
 from edgs.train import outputs, schedules
 from edgs.train.config import TrainConfig, save_config, to_dict
+from edgs.train.distributed import DataParallel
 from edgs.train.initial import from_world, initial_gaussians, pad_sh, seed_everything
-from edgs.train.losses import photometric_loss
-from edgs.train.rendering import gaussians_to_params, params_to_gaussians, render
+from edgs.train.rendering import gaussians_to_params, params_to_gaussians
 from edgs.train.resolution import LevelImages, ResolutionSchedule
 from edgs.train.budget import RunPace
 from edgs.train.state import TrainState, build_optimizers
+from edgs.train.step import TrainingDiverged, train_step
 from edgs.train.strategies import build_strategy
-
-
-class TrainingDiverged(EdgsError):
-    """Loss or parameters became non-finite; the last good checkpoint is kept."""
 
 
 class Trainer:
@@ -47,19 +45,22 @@ class Trainer:
     --init ply:PATH file, without writing one).
     callbacks: fn(step, params) called after each optimiser + strategy step (params: the live
     ParameterDict; do not modify).
+    Under torchrun (a process group joined by edgs.train.distributed.process_group) every rank builds a
+    Trainer; the ranks other than 0 take rank 0's config and state, log nothing and write nothing.
     """
 
     def __init__(self, config: TrainConfig, scene=None, progress: bool = True, log: Callable = print,
                  callbacks: list[Callable] | None = None, initial: Gaussians | None = None):
         if not config.out:
             raise EdgsError("no output folder given (--out DIR)")
-        self.config = config
-        self.progress = progress
-        self.log = log
+        self.parallel = DataParallel.current()
+        self.config = self.parallel.broadcast(config)  # rank 0's: the others may not see its run folder
+        self.progress = progress and self.parallel.is_main
+        self.log = log if self.parallel.is_main else (lambda *_args, **_kwargs: None)
         self.callbacks = list(callbacks or [])
-        self.out = Path(config.out)
+        self.out = Path(self.config.out)
         self.timer = StageTimer()
-        self.device = pick_device(config.device)
+        self.device = self.parallel.device_for(pick_device(self.config.device))
         self.world_scene = scene
         self.initial = initial
         self.state: TrainState | None = None  # set by setup()
@@ -89,27 +90,43 @@ class Trainer:
     # -- setup ---------------------------------------------------------------------------
     def setup(self, resume: bool = False) -> None:
         """Load the scene and its training images, then restore the newest checkpoint (resume) or initialise."""
-        cfg = self.config
-        self.out.mkdir(parents=True, exist_ok=True)
+        cfg, parallel = self.config, self.parallel
+        if parallel.is_main:
+            self.out.mkdir(parents=True, exist_ok=True)
         self._load_scene()
+        parallel.views_per_rank(cfg.batch_size)  # EdgsError when the batch does not split between the ranks
         self.background_rgb = resolve_background(cfg.background, self.scene)
         self.background = torch.as_tensor(self.background_rgb, device=self.device)
-        self.strategy = build_strategy(cfg)
+        self.strategy = self._build_strategy()
+        resumed = parallel.broadcast(self._start(resume) if parallel.is_main else None)
+        self.state = parallel.share_state(self.state, self.device, cfg.optim, self.extent)
+        self.levels = LevelImages(self.train_images, [self.scene.cameras[i] for i in self.scene.train_ids])
+        self.resolution = ResolutionSchedule(tuple(cfg.coarse_levels), cfg.coarse_fraction)
+        if cfg.time_budget and not resumed:
+            self._plan_budget()
+        self.strategy.check_sanity(self.params, self.state.optimizers)
+        if parallel.is_main:
+            save_config(cfg, self.out / run_folder.CONFIG_FILE)
+
+    def _start(self, resume: bool) -> bool:
+        """Set the state from the newest checkpoint (resume) or a fresh initialisation; True when resumed."""
         checkpoint = latest_checkpoint(self.out / run_folder.CHECKPOINT_DIR) if resume else None
         if resume and checkpoint is None:
             self.log(f"--resume: no checkpoint in {self.out / run_folder.CHECKPOINT_DIR}, starting from scratch")
-        if checkpoint is not None:
-            data = load_checkpoint(checkpoint, map_location=self.device)
-            self.state = TrainState.from_payload(data, self.device, cfg.optim, self.extent)
-            self.log(f"resumed from {checkpoint} at step {self.step}")
-        else:
+        if checkpoint is None:
             self.state = self._initial_state()
-        self.levels = LevelImages(self.train_images, [self.scene.cameras[i] for i in self.scene.train_ids])
-        self.resolution = ResolutionSchedule(tuple(cfg.coarse_levels), cfg.coarse_fraction)
-        if cfg.time_budget and checkpoint is None:
-            self._plan_budget()
-        self.strategy.check_sanity(self.params, self.state.optimizers)
-        save_config(cfg, self.out / run_folder.CONFIG_FILE)
+            return False
+        data = load_checkpoint(checkpoint, map_location=self.device)
+        self.state = TrainState.from_payload(data, self.device, self.config.optim, self.extent)
+        self.log(f"resumed from {checkpoint} at step {self.step}")
+        return True
+
+    def _build_strategy(self):
+        """The config's strategy; under torchrun its statistics are shared between the ranks."""
+        strategy = build_strategy(self.config)
+        if self.parallel.active:
+            strategy.share_statistics = self.parallel.share_statistics
+        return strategy
 
     def _plan_budget(self) -> None:
         """Measure the step and evaluation times, then set config.steps so that the run fits its budget
@@ -118,7 +135,7 @@ class Trainer:
 
         self.budget_plan = plan_for_trainer(self, self.started)
         self.config.steps = self.budget_plan.steps
-        self.strategy = build_strategy(self.config)
+        self.strategy = self._build_strategy()
         self.log(self.budget_plan.describe())
 
     def _load_scene(self) -> None:
@@ -174,40 +191,18 @@ class Trainer:
         return self.extent * schedules.means_lr(step, cfg.optim.means_lr, cfg.optim.means_lr_final, decay, cap)
 
     def train_step(self, step: int) -> dict:
-        """One optimiser + strategy step on the next training view; returns its loss, PSNR and loss parts."""
-        cfg, state, params = self.config, self.state, self.state.params
-        view = state.next_view(len(self.train_images))
-        camera, target = self.levels.get(view, self.resolution.factor(step, cfg.steps))
-        sh_degree = schedules.sh_degree_at(step, cfg.sh_degree, cfg.scaled_step(cfg.sh_degree_interval))
-        lr = self.means_lr(step)
-        for group in state.optimizers["means"].param_groups:
-            group["lr"] = lr
-        background = torch.rand(3, device=self.device) if cfg.random_background else self.background
-        with self.timer("forward"):
-            image, _, info = render(params, camera, sh_degree, background, self.strategy.absgrad)
-            self.strategy.step_pre_backward(params, state.optimizers, state.strategy_state, step, info)
-            loss, parts = photometric_loss(image, target, cfg.loss.ssim_lambda, cfg.loss.fused_ssim)
-            loss = loss + self.strategy.regularisation(params)
-        if not torch.isfinite(loss):
-            raise TrainingDiverged(self._diverged_message(step, "loss"))
-        with self.timer("backward"):
-            loss.backward()
-        with self.timer("optimizer"):
-            for optimizer in state.optimizers.values():
-                optimizer.step()
-                optimizer.zero_grad(set_to_none=True)
-        with self.timer("strategy"):
-            self.strategy.step_post_backward(params, state.optimizers, state.strategy_state, step, info, lr=lr)
-        with torch.no_grad():
-            mse = float(((image.detach().clamp(0, 1) - target) ** 2).mean())
-        return {"loss": float(loss.detach()), "psnr": 10 * math.log10(1 / max(mse, 1e-12)), **parts}
+        """One optimiser + strategy step on the next batch of training views (edgs.train.step.train_step);
+        returns its loss, PSNR and loss parts."""
+        return train_step(self, step)
 
     def params_finite(self) -> bool:
         return all(bool(torch.isfinite(p).all()) for p in self.params.values())
 
-    def _diverged_message(self, step: int, what: str) -> str:
-        where = f"; last good checkpoint: {self.last_checkpoint}" if self.last_checkpoint else "; no checkpoint was written yet"
-        return (f"non-finite {what} at step {step} (try a lower learning rate or another init){where}")
+    def diverged(self, step: int, what: str) -> TrainingDiverged:
+        """The error of a non-finite `what` ("loss", "parameters") at `step`, naming the last good checkpoint."""
+        where = (f"; last good checkpoint: {self.last_checkpoint}" if self.last_checkpoint
+                 else "; no checkpoint was written yet")
+        return TrainingDiverged(f"non-finite {what} at step {step} (try a lower learning rate or another init){where}")
 
     # -- evaluation during training ------------------------------------------------------
     def active_sh_degree(self) -> int:
@@ -218,9 +213,13 @@ class Trainer:
     def convergence_views(self) -> list[int]:
         return outputs.convergence_views(self.scene.test_ids, self.config.eval.convergence_views)
 
-    def _record(self, step: int) -> dict:
-        """Append a convergence row for `step` (quick test evaluation) and rewrite convergence.csv."""
+    def _record(self, step: int) -> dict | None:
+        """Append a convergence row for `step` (quick test evaluation) and rewrite convergence.csv; the
+        ranks other than 0 only restart their loss average (None)."""
         state = self.state
+        if not self.parallel.is_main:
+            state.loss_sum, state.loss_count = 0.0, 0
+            return None
         with self.timer("eval"):
             scores = outputs.quick_eval(self.params, self.scene, self.convergence_views(), self.active_sh_degree(),
                                         self.background_rgb)
@@ -238,17 +237,17 @@ class Trainer:
         return row
 
     # -- checkpoints ---------------------------------------------------------------------
-    def checkpoint(self) -> Path:
-        """Write checkpoints/ckpt_<step>.pt and drop older ones beyond config.keep_checkpoints."""
+    def checkpoint(self) -> Path | None:
+        """Write checkpoints/ckpt_<step>.pt and drop older ones beyond config.keep_checkpoints (rank 0 only;
+        under torchrun every rank first checks that the Gaussians are the same on all ranks)."""
         if not self.params_finite():
-            raise TrainingDiverged(self._diverged_message(self.step, "parameters"))
+            raise self.diverged(self.step, "parameters")
+        self.parallel.assert_identical(self.params, self.step)
+        if not self.parallel.is_main:
+            return None
         with self.timer("checkpoint"):
-            folder = self.out / run_folder.CHECKPOINT_DIR
-            path = save_checkpoint(folder / f"ckpt_{self.step:07d}.pt", self.state.payload(to_dict(self.config)))
-            old = sorted(folder.glob("ckpt_*.pt"))
-            for stale in old[: max(0, len(old) - max(1, self.config.keep_checkpoints))]:
-                if stale != path:
-                    stale.unlink(missing_ok=True)
+            path = outputs.write_checkpoint(self.out / run_folder.CHECKPOINT_DIR, self.step,
+                                            self.state.payload(to_dict(self.config)), self.config.keep_checkpoints)
         self.last_checkpoint = path
         return path
 
@@ -296,7 +295,11 @@ class Trainer:
                 state.loss_sum += stats["loss"]
                 state.loss_count += 1
                 self._after_step(state.step, stats, eval_steps, bar)
-                if pace.after_step(state.step):
+                # every rank stops at the same step: when any rank's budget guard or Ctrl-C says so
+                over_budget, interrupted = self.parallel.any_of(pace.after_step(state.step), self._stop_requested)
+                if interrupted:
+                    self._interrupt(bar)
+                if over_budget:
                     self.stopped_by_budget = state.step
                     self.log(f"time budget: stopping after step {state.step} of {cfg.steps} (the measured pace "
                              "would overrun the budget)")
@@ -309,10 +312,12 @@ class Trainer:
         return self.finish()
 
     def _after_step(self, step: int, stats: dict, eval_steps: set[int], bar) -> None:
-        """Divergence check, convergence row, periodic checkpoint, progress bar and Ctrl-C after `step`."""
+        """Divergence check, convergence row, periodic checkpoint and progress bar after `step`."""
         cfg = self.config
         if step % max(1, cfg.log_every) == 0 and not self.params_finite():
-            raise TrainingDiverged(self._diverged_message(step, "parameters"))
+            raise self.diverged(step, "parameters")
+        if self.parallel.checks_at(step):
+            self.parallel.assert_identical(self.params, step)
         if step in eval_steps:
             row = self._record(step)
             if bar is not None and row["psnr"] is not None:
@@ -325,12 +330,14 @@ class Trainer:
             if step % max(1, cfg.log_every) == 0:
                 bar.set_postfix(loss=f"{stats['loss']:.4f}", psnr=f"{stats['psnr']:.2f}", n=len(self.params["means"]),
                                 run_eta=self._pace.eta())
-        if self._stop_requested:
-            path = self.checkpoint()
-            if bar is not None:
-                bar.close()
-            self.log(f"interrupted: checkpoint {path} (continue with --resume)")
-            raise KeyboardInterrupt
+
+    def _interrupt(self, bar) -> None:
+        """Ctrl-C: checkpoint the current step and stop (KeyboardInterrupt)."""
+        path = self.checkpoint()
+        if bar is not None:
+            bar.close()
+        self.log(f"interrupted: checkpoint {path} (continue with --resume)")
+        raise KeyboardInterrupt
 
     # -- the end -------------------------------------------------------------------------
     def gaussians(self) -> Gaussians:
@@ -340,14 +347,18 @@ class Trainer:
         """The trained Gaussians (CPU) with the SH bands above the active degree zeroed (what was evaluated)."""
         return outputs.export_gaussians(self.params, self.active_sh_degree())
 
-    def finish(self) -> dict:
-        """Export the .ply (world frame), run the protocol evaluation, write metrics.json and the plot."""
+    def finish(self) -> dict | None:
+        """Export the .ply (world frame), run the protocol evaluation, write metrics.json and the plot
+        (rank 0; the other ranks check that their Gaussians equal rank 0's and return None)."""
         from edgs.eval.lpips import build_lpips
         from edgs.eval.plots import plot_psnr_over_time
         from edgs.eval.protocol import evaluate_views
         from edgs.io.ply import write_ply
 
         cfg, state = self.config, self.state
+        self.parallel.assert_identical(self.params, state.step)
+        if not self.parallel.is_main:
+            return None
         with self.timer("export"):
             world = self.world_scene.normalization.invert_gaussians(self.export_gaussians())
             write_ply(self.out / run_folder.PLY_FILE, world)
@@ -365,6 +376,8 @@ class Trainer:
                    "total": state.init_seconds + state.train_seconds, "stages": dict(self.timer.seconds)}
         metrics = outputs.run_metrics(result, counts, seconds, labels, state.init_info,
                                       outputs.convergence_note(len(self.convergence_views())))
+        if self.parallel.active:
+            metrics["data_parallel"] = {"processes": self.parallel.world_size, "batch_size": cfg.batch_size}
         if self.budget_plan is not None:
             metrics["time_budget"] = {**self.budget_plan.as_dict(), "stopped_early_at": self.stopped_by_budget,
                                       "elapsed_seconds": time.perf_counter() - self.started}
@@ -374,8 +387,9 @@ class Trainer:
 
 
 def train(config: TrainConfig, scene=None, resume: bool = False, progress: bool = True, log: Callable = print,
-          callbacks: list[Callable] | None = None) -> dict:
-    """Run a whole training (setup, loop, evaluation). Returns metrics.json's content."""
+          callbacks: list[Callable] | None = None) -> dict | None:
+    """Run a whole training (setup, loop, evaluation). Returns metrics.json's content (None on the ranks
+    other than 0 under torchrun)."""
     trainer = Trainer(config, scene=scene, progress=progress, log=log, callbacks=callbacks)
     trainer.setup(resume=resume)
     return trainer.train()

@@ -1,0 +1,102 @@
+"""One optimiser step on a batch of training views (--batch-size B, gsplat's simple_trainer semantics).
+
+Each step trains on the next B views of the epoch order: every view is rendered by its own rasteriser
+call (so views of any size share a batch, and the gradient of each view reaches the parameters apart),
+the loss is the mean of the views' losses (so the gradients are the batch's mean), Adam takes one step
+and the strategy sees the statistics of all B renders: each render's info says n_cameras = B (the views
+the loss averages over), which is how gsplat's DefaultStrategy undoes the 1/B of the mean in its
+screen-space gradients. Schedules count optimiser steps. Under torchrun (edgs.train.distributed) each
+rank renders its share of the batch and the gradients and the loss are averaged over the ranks before the
+optimiser step. B = 1 in one process is the single-view step, bit for bit.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+
+from edgs.errors import EdgsError
+from edgs.train import schedules
+from edgs.train.losses import photometric_loss
+from edgs.train.rendering import render
+
+
+class TrainingDiverged(EdgsError):
+    """Loss or parameters became non-finite; the last good checkpoint is kept."""
+
+
+def batch_backgrounds(config, fixed: torch.Tensor, count: int, parallel, device) -> torch.Tensor:
+    """(count, 3) background colours of this rank's `count` views: the run's fixed colour, or with
+    random_background one random colour per view of the global batch, drawn alike on every rank (which then
+    takes its share), so that the global random stream is the one a single process draws."""
+    if config.random_background:
+        return parallel.local_share(torch.rand(config.batch_size, 3, device=device))
+    return fixed.reshape(1, 3).repeat(count, 1)
+
+
+def render_batch(params, cameras: list, sh_degree: int, backgrounds: torch.Tensor, absgrad: bool = False):
+    """Render each camera by its own call: (images, infos), lists of (H, W, 3) renders and their gsplat info
+    dicts, every info saying n_cameras = len(cameras). backgrounds: (len(cameras), 3) RGB in [0, 1]."""
+    images, infos = [], []
+    for camera, background in zip(cameras, backgrounds):
+        image, _, info = render(params, camera, sh_degree, background, absgrad)
+        info["n_cameras"] = len(cameras)  # the views the loss averages over (gsplat's gradient normalisation)
+        images.append(image)
+        infos.append(info)
+    return images, infos
+
+
+def batch_loss(images: list, targets: list, ssim_lambda: float, fused_ssim: bool) -> tuple[torch.Tensor, dict]:
+    """The mean over the views of the photometric loss, and the mean of its parts (floats); one view: its loss."""
+    losses, parts = zip(*(photometric_loss(image, target, ssim_lambda, fused_ssim)
+                          for image, target in zip(images, targets)))
+    if len(losses) == 1:
+        return losses[0], parts[0]
+    return torch.stack(losses).mean(), {key: sum(p[key] for p in parts) / len(parts) for key in parts[0]}
+
+
+@torch.no_grad()
+def batch_mse(images: list, targets: list) -> float:
+    """Mean over the views of each render's mean squared error (renders clamped to [0, 1])."""
+    errors = [float(((image.detach().clamp(0, 1) - target) ** 2).mean()) for image, target in zip(images, targets)]
+    return sum(errors) / len(errors)
+
+
+def train_step(trainer, step: int) -> dict:
+    """One optimiser + strategy step of `trainer` (edgs.train.trainer.Trainer) on its rank's share of the next
+    batch; returns the batch's loss, PSNR (dB, of the batch's mean squared error) and loss parts, averaged
+    over the ranks. Raises TrainingDiverged on a non-finite loss, before the optimiser step."""
+    cfg, state, params, strategy = trainer.config, trainer.state, trainer.state.params, trainer.strategy
+    parallel, timer = trainer.parallel, trainer.timer
+    views = parallel.local_share(state.next_views(len(trainer.train_images), cfg.batch_size))
+    factor = trainer.resolution.factor(step, cfg.steps)
+    cameras, targets = zip(*(trainer.levels.get(view, factor) for view in views))
+    sh_degree = schedules.sh_degree_at(step, cfg.sh_degree, cfg.scaled_step(cfg.sh_degree_interval))
+    lr = trainer.means_lr(step)
+    for group in state.optimizers["means"].param_groups:
+        group["lr"] = lr
+    backgrounds = batch_backgrounds(cfg, trainer.background, len(views), parallel, trainer.device)
+    with timer("forward"):
+        images, infos = render_batch(params, cameras, sh_degree, backgrounds, strategy.absgrad)
+        info = infos[0] if len(infos) == 1 else infos  # the strategies take one render's info or a batch's list
+        strategy.step_pre_backward(params, state.optimizers, state.strategy_state, step, info)
+        loss, parts = batch_loss(images, targets, cfg.loss.ssim_lambda, cfg.loss.fused_ssim)
+        loss = loss + strategy.regularisation(params)
+    if not parallel.active and not torch.isfinite(loss):  # across ranks: checked once averaged
+        raise trainer.diverged(step, "loss")
+    with timer("backward"):
+        loss.backward()
+    scalars = {"loss": float(loss.detach()), "mse": batch_mse(images, targets), **parts}
+    if parallel.active:
+        with timer("all-reduce"):
+            scalars = parallel.average_gradients(params, scalars)
+        if not math.isfinite(scalars["loss"]):
+            raise trainer.diverged(step, "loss")
+    with timer("optimizer"):
+        for optimizer in state.optimizers.values():
+            optimizer.step()
+            optimizer.zero_grad(set_to_none=True)
+    with timer("strategy"):
+        strategy.step_post_backward(params, state.optimizers, state.strategy_state, step, info, lr=lr)
+    mse = scalars.pop("mse")
+    return {"loss": scalars.pop("loss"), "psnr": 10 * math.log10(1 / max(mse, 1e-12)), **scalars}
