@@ -92,16 +92,16 @@ def test_a_long_cpu_run_without_a_budget_says_so(tiny_scene, tmp_path, monkeypat
 
 
 def test_coarse_to_fine_renders_the_first_steps_small(tiny_scene, tmp_path, monkeypatch):
-    import edgs.train.trainer as trainer_module
+    import edgs.train.step as step_module  # the training step renders there
 
     sizes = []
-    real_render = trainer_module.render
+    real_render = step_module.render
 
     def recording_render(params, camera, *args, **kwargs):
         sizes.append((camera.width, camera.height))
         return real_render(params, camera, *args, **kwargs)
 
-    monkeypatch.setattr(trainer_module, "render", recording_render)
+    monkeypatch.setattr(step_module, "render", recording_render)
     trainer = _trainer(_config(tmp_path, steps=40, coarse_fraction=0.5), tiny_scene)
     trainer.train()
     assert sizes[:10] == [(16, 12)] * 10 and sizes[10:20] == [(32, 24)] * 10 and set(sizes[20:]) == {(W, H)}
