@@ -142,3 +142,11 @@ def test_memory_guard_counts_gaussians_given_to_the_trainer():
     assert memory.training_gaussians(TrainConfig(), None, initial_count=123) == (123, "fewer initial Gaussians")
     mcmc = merge(TrainConfig(), {"strategy": {"name": "mcmc", "mcmc": {"cap_max": 500}}})
     assert memory.training_gaussians(mcmc, None, initial_count=123)[0] == 500
+
+
+def test_evaluation_of_a_scene_without_test_views_reports_it_with_the_usual_keys():
+    from edgs.eval.protocol import evaluate_views
+
+    result = evaluate_views({}, [], [], 0, (0.0, 0.0, 0.0))
+    assert result["num_test_views"] == 0 and result["test_reason"] == "scene has no test views"
+    assert result["seconds"] == 0.0  # evaluate_run_dir reads it (it raised KeyError before)

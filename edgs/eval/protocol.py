@@ -53,7 +53,7 @@ def evaluate_views(
 
     if not cameras:
         return {"test": {"psnr": None, "ssim": None, "lpips": None}, "per_view": [],
-                "num_test_views": 0, "test_reason": "scene has no test views"}
+                "num_test_views": 0, "test_reason": "scene has no test views", "seconds": 0.0}
     out = Path(out_dir) / "test" if out_dir is not None else None
     per_view = []
     t0 = time.perf_counter()
