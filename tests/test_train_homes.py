@@ -147,6 +147,6 @@ def test_memory_guard_counts_gaussians_given_to_the_trainer():
 def test_evaluation_of_a_scene_without_test_views_reports_it_with_the_usual_keys():
     from edgs.eval.protocol import evaluate_views
 
-    result = evaluate_views({}, [], [], 0, (0.0, 0.0, 0.0))
+    result = evaluate_views({}, [], [], 0, (0.0, 0.0, 0.0), None)
     assert result["num_test_views"] == 0 and result["test_reason"] == "scene has no test views"
     assert result["seconds"] == 0.0  # evaluate_run_dir reads it (it raised KeyError before)
