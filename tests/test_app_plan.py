@@ -40,3 +40,13 @@ def test_the_cpu_init_follows_the_image_size():
     assert refs == 16 and abs(refs * samples - 0.4 * 480 * 270) < 16 * 100
     small = plan_run("cpu")
     assert init_size_for(small, 480, 270, 6)[0] == 6
+
+
+def test_a_longer_budget_affords_more_frames_and_references():
+    long = plan_run("cpu", {"budget_seconds": 1800})
+    assert long.num_frames == 120
+    assert init_size_for(long, 480, 270, 100)[0] == 48
+    short = plan_run("cpu", {"budget_seconds": 120})
+    assert short.num_frames == 20 and init_size_for(short, 480, 270, 100)[0] == 4
+    given = plan_run("cpu", {"budget_seconds": 1800, "num_frames": 30})
+    assert given.num_frames == 30

@@ -16,7 +16,7 @@ CPU_LONG_SIDE = 512            # training resolution on a CPU, pixels (long side
 CPU_VIDEO_FRAMES = 40          # frames picked from a video on a CPU (60 on CUDA)
 CPU_SIFT_SIDE = 1024           # longest side SIFT sees on a CPU (1600 on CUDA)
 CPU_GAUSSIANS_PER_PIXEL = 0.4  # initial Gaussians per pixel of one training image on a CPU
-CPU_MAX_REFERENCES = 16
+CPU_MAX_REFERENCES = 16      # references of the init for the 10-minute budget (scaled with the budget)
 CPU_VIDEO_RENDER_FRAMES = 90
 
 
@@ -72,7 +72,14 @@ def plan_run(device: str, user: dict | None = None) -> RunPlan:
             value = None
         setattr(plan, name, value)
         plan.reasons[name] = "given"
+    if cpu and plan.budget_seconds and "num_frames" not in user:  # a longer budget affords more frames
+        plan.num_frames = int(min(200, max(20, round(CPU_VIDEO_FRAMES * budget_scale(plan)))))
     return plan
+
+
+def budget_scale(plan: RunPlan) -> float:
+    """The plan's budget over the CPU default (1 = 10 minutes); 1 without a budget."""
+    return (plan.budget_seconds or CPU_BUDGET_SECONDS) / CPU_BUDGET_SECONDS
 
 
 def data_factor_for(width: int, height: int, long_side: int | None) -> int:
@@ -85,16 +92,17 @@ def data_factor_for(width: int, height: int, long_side: int | None) -> int:
 def init_size_for(plan: RunPlan, width: int, height: int, num_train: int) -> tuple[int | None, int | None]:
     """(references, samples per reference) of the EDGS init for training images of width x height.
 
-    On a CPU the init gets ~CPU_GAUSSIANS_PER_PIXEL Gaussians per pixel of one image, spread over up to
-    CPU_MAX_REFERENCES references (the step time follows the pixels and the Gaussians' overlap: fern's
+    On a CPU the init gets ~CPU_GAUSSIANS_PER_PIXEL Gaussians per pixel of one image, spread over
+    CPU_MAX_REFERENCES references for 10 minutes (more or fewer in proportion to the budget) (the step time follows the pixels and the Gaussians' overlap: fern's
     504x378 with 74k Gaussians trains at ~0.2 s per step here); on CUDA the library's (paper) defaults.
     Values the user gave are kept."""
     refs, samples = plan.num_references, plan.samples_per_reference
     if plan.device != "cpu":
         return refs, samples
-    if refs is None:
-        refs = max(1, min(CPU_MAX_REFERENCES, num_train))
-        plan.reasons.setdefault("num_references", f"CPU: up to {CPU_MAX_REFERENCES} of {num_train} training views")
+    if refs is None:  # 16 references for 10 minutes, in proportion to the budget (4 .. 180, the paper's)
+        budget_refs = int(min(180, max(4, round(CPU_MAX_REFERENCES * budget_scale(plan)))))
+        refs = max(1, min(budget_refs, num_train))
+        plan.reasons.setdefault("num_references", f"CPU: {budget_refs} for the budget, {num_train} training views")
     if samples is None:
         total = CPU_GAUSSIANS_PER_PIXEL * width * height
         samples = int(math.ceil(total / refs / 100.0)) * 100
