@@ -18,7 +18,7 @@ from edgs.init.config import InitConfig
 from edgs.init.holes import MatchedDepth, gate_holes
 from edgs.init.neighbours import nearest_neighbours, select_reference_views
 from edgs.init.pointcloud_path import pointcloud_parts
-from edgs.init.reference import NeighbourMatches, process_reference
+from edgs.init.reference import NeighbourMatches, process_reference, reference_rng
 from edgs.init.report import matching_summary
 from edgs.init.splats import ReferencePoints, assemble, pixel_scale
 from edgs.init.triangulation import project
@@ -90,8 +90,8 @@ def matched_gaussians(scene: Scene, config: InitConfig, progress: bool, timer: S
     first reference (InitResult.preview).
 
     Reference views and their neighbours (Sec. 3.2), then per reference its dense matches (Sec. 3.2) and
-    process_reference (triangulation, sampling, colour and SH: Sec. 3.3-3.5), then hole filling. One
-    random Generator, seeded with config.seed, goes through the references in order.
+    process_reference (triangulation, sampling, colour and SH: Sec. 3.3-3.5), then hole filling. Each
+    reference draws from its own Generator, reference_rng(config.seed, view index).
     """
     from tqdm.auto import tqdm
 
@@ -103,12 +103,12 @@ def matched_gaussians(scene: Scene, config: InitConfig, progress: bool, timer: S
     with timer.stage("matching"):
         matcher = make_matcher(config)
     matches = NeighbourMatches(scene, matcher, {(r, j) for r in refs for j in nbs[r]})
-    rng = np.random.default_rng(config.seed)
     parts, preview = [], None
     for r in tqdm(refs, desc="edgs init: match+triangulate per reference", disable=not progress, unit="ref"):
         with timer.stage("matching"):  # Sec. 3.2
             ref_matches = matches.of_reference(r, nbs[r])
-        part = process_reference(scene, r, nbs[r], ref_matches, config, rng, timer, background)  # Sec. 3.3-3.5
+        part = process_reference(scene, r, nbs[r], ref_matches, config, reference_rng(config.seed, r), timer,
+                                 background)  # Sec. 3.3-3.5
         covered, part.covered = part.covered, None  # (H*W,) bool, kept for the first reference only
         parts.append(part)
         preview = preview or match_preview(part, nbs[r], ref_matches, covered)

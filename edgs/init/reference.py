@@ -206,6 +206,12 @@ def hole_samples(ref_cam: Camera, image: np.ndarray, tri: dict, passes: np.ndarr
     return hole_candidates(ref_cam, image, covered, depth, wanted, count, rng)
 
 
+def reference_rng(seed: int, ref: int) -> np.random.Generator:
+    """The random Generator of reference view `ref` (its view index in the scene, not its position in the
+    list of references): the child `ref` of SeedSequence(seed), independent of every other reference's."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(ref,)))
+
+
 def process_reference(scene: Scene, ref: int, neighbours: list[int], matches: list, config: InitConfig,
                       rng: np.random.Generator, timer: StageTimer, background=None) -> ReferencePoints:
     """Triangulate, filter, sample, colour and scale the splats of reference view `ref` (steps 2-5 of the
@@ -220,9 +226,9 @@ def process_reference(scene: Scene, ref: int, neighbours: list[int], matches: li
     * randomness is drawn from `rng` only, in this order: the M samples (sampling.sample_pixels: one
       rng.choice without replacement when p^i is uniform, one Gumbel draw per passing pixel otherwise,
       nothing when at most M pixels pass), then, when fill_holes > 0, the hole samples
-      (holes.hole_candidates, the same way). How many numbers are drawn depends on the data, so the serial
-      result (one Generator seeded with config.seed, passed through the references in order) is
-      reproduced only by handing each reference the Generator state that the earlier references left.
+      (holes.hole_candidates, the same way). The pipeline hands each reference its own Generator,
+      `reference_rng(config.seed, ref)`, so a reference's draws do not depend on the other references
+      nor on where or in which order they run.
     """
     ref_cam = scene.cameras[ref]
     nb_cams = [scene.cameras[j] for j in neighbours]
