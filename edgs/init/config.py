@@ -92,7 +92,13 @@ class InitConfig:
             with scale_knn = 0.5; neutral on fern and the generated scene). None = the
             pixel rule alone.
         opacity: initial opacity (0.5).
-        seed: random seed of k-means and sampling.
+        seed: random seed of k-means and sampling (each reference samples from its own
+            stream, derived from the seed and the reference's view index).
+    Scale-out (docs/scaling.md; the result is the same, bit for bit, wherever it runs):
+        workers: run the per-reference matching and triangulation on a local Dask cluster
+            of this many worker processes (1 thread each); 0 = in this process.
+        cluster: address of an existing Dask scheduler ("tcp://host:8786") to run them on
+            instead ("" = none); with workers > 0 too, wait until it has that many workers.
     """
 
     num_references: int = 180
@@ -129,6 +135,8 @@ class InitConfig:
     opacity: float = 0.5
     seed: int = 0
     device: str = "cpu"
+    workers: int = 0
+    cluster: str = ""
 
     def validate(self) -> None:
         """Raise EdgsError for settings that cannot work."""
@@ -150,6 +158,7 @@ class InitConfig:
             (self.fill_colour_tolerance > 0, "fill_colour_tolerance must be > 0"),
             (self.fill_gate_views >= 1, "fill_gate_views must be >= 1"),
             (self.match_max_side is None or self.match_max_side >= 32, "match_max_side must be >= 32"),
+            (self.workers >= 0, "workers must be >= 0"),
             (self.matcher != "pointcloud" or bool(self.point_cloud), "matcher 'pointcloud' needs point_cloud=PATH"),
         ]
         for ok, message in checks:

@@ -1,6 +1,7 @@
 """EDGS initialisation, in the order of the paper's method (Sec. 3): reference views and their nearest
 neighbours -> per reference: dense matches, triangulation, the sampling distribution p^i, colour, SH and
-scale of the sampled splats (edgs/init/reference.py) -> the union over references (edgs/init/splats.py).
+scale of the sampled splats (edgs/init/reference.py, run as tasks by edgs/init/tasks.py: in this process,
+or on a Dask cluster with edgs/init/distributed.py) -> the union over references (edgs/init/splats.py).
 Not in the paper: hole filling (edgs/init/holes.py) and the visual-hull carving of RGBA scenes. A user
 point cloud replaces the matching altogether (edgs/init/pointcloud_path.py).
 
@@ -18,9 +19,9 @@ from edgs.init.config import InitConfig
 from edgs.init.holes import MatchedDepth, gate_holes
 from edgs.init.neighbours import nearest_neighbours, select_reference_views
 from edgs.init.pointcloud_path import pointcloud_parts
-from edgs.init.reference import NeighbourMatches, process_reference, reference_rng
 from edgs.init.report import matching_summary
 from edgs.init.splats import ReferencePoints, assemble, pixel_scale
+from edgs.init.tasks import MatchPlan, ReferenceWork, SerialExecutor
 from edgs.init.triangulation import project
 from edgs.scene.scene import Scene
 from edgs.timing import StageTimer
@@ -90,42 +91,44 @@ def matched_gaussians(scene: Scene, config: InitConfig, progress: bool, timer: S
     first reference (InitResult.preview).
 
     Reference views and their neighbours (Sec. 3.2), then per reference its dense matches (Sec. 3.2) and
-    process_reference (triangulation, sampling, colour and SH: Sec. 3.3-3.5), then hole filling. Each
-    reference draws from its own Generator, reference_rng(config.seed, view index).
+    process_reference (triangulation, sampling, colour and SH: Sec. 3.3-3.5) as tasks (edgs/init/tasks.py)
+    in this process or on a Dask cluster (config.workers / config.cluster), then hole filling. Each
+    reference draws from its own Generator, reference_rng(config.seed, view index), so where the tasks
+    ran does not change the result. On a cluster the stage seconds are summed over the workers.
     """
-    from tqdm.auto import tqdm
-
-    from edgs.init.matchers import make_matcher
-
     with timer.stage("neighbours"):  # Sec. 3.2
         refs = reference_views(scene, config)
         nbs = neighbour_views(scene, refs, config.num_neighbours, config)
-    with timer.stage("matching"):
-        matcher = make_matcher(config)
-    matches = NeighbourMatches(scene, matcher, {(r, j) for r in refs for j in nbs[r]})
-    parts, preview = [], None
-    for r in tqdm(refs, desc="edgs init: match+triangulate per reference", disable=not progress, unit="ref"):
-        with timer.stage("matching"):  # Sec. 3.2
-            ref_matches = matches.of_reference(r, nbs[r])
-        part = process_reference(scene, r, nbs[r], ref_matches, config, reference_rng(config.seed, r), timer,
-                                 background)  # Sec. 3.3-3.5
-        covered, part.covered = part.covered, None  # (H*W,) bool, kept for the first reference only
-        parts.append(part)
-        preview = preview or match_preview(part, nbs[r], ref_matches, covered)
+    plan = MatchPlan(refs, nbs)
+    with open_executor(config) as executor:  # Sec. 3.2-3.5, reference by reference
+        outputs = executor.run(ReferenceWork(scene, plan, config, background), progress)
+        add_seconds(timer, executor.seconds, *(out.seconds for out in outputs))
+        ran_on = dict(executor.description)
+    parts = [out.part for out in outputs]
     if config.fill_holes > 0:  # not in the paper
         with timer.stage("sampling"):
             gate_count = min(config.fill_gate_views, len(scene.train_ids) - 1)
             fill_holes(scene, parts, neighbour_views(scene, refs, gate_count, config), config)
-    info = {"references": refs, "neighbours": {str(k): v for k, v in nbs.items()}, "pairs_matched": matches.pairs_run}
-    return parts, info, preview
+    info = {"references": refs, "neighbours": {str(k): v for k, v in nbs.items()},
+            "pairs_matched": len(plan.pairs()), "ran_on": ran_on}
+    return parts, info, outputs[0].preview
 
 
-def match_preview(part: ReferencePoints, neighbours: list[int], matches: list, covered: np.ndarray) -> dict:
-    """InitResult.preview of one reference: its neighbours, their warps (H, W, 2) and confidences (H, W),
-    the sampled pixels, the covered pixels (H*W,) bool and the reference's stats."""
-    return {"reference": part.reference, "neighbours": neighbours, "warps": [m[0] for m in matches],
-            "confidences": [m[1] for m in matches], "sampled_pixels": part.pixels, "covered": covered,
-            "stats": part.stats}
+def open_executor(config: InitConfig):
+    """Where the reference tasks run: a DaskExecutor when config.workers or config.cluster ask for a
+    cluster (edgs/init/distributed.py), else a SerialExecutor (this process). Use it as a context manager."""
+    if config.workers or config.cluster:
+        from edgs.init.distributed import DaskExecutor
+
+        return DaskExecutor.connect(config.workers, config.cluster)
+    return SerialExecutor()
+
+
+def add_seconds(timer: StageTimer, *seconds: dict) -> None:
+    """Add per-stage seconds (of tasks run elsewhere) to `timer`."""
+    for part in seconds:
+        for stage, value in part.items():
+            timer.seconds[stage] = timer.seconds.get(stage, 0.0) + value
 
 
 def fill_holes(scene: Scene, parts: list[ReferencePoints], gate_views: dict[int, list[int]], config: InitConfig) -> None:

@@ -1,7 +1,7 @@
 """The work on one reference view i with its J neighbours, in the order of the paper's method:
 
-1. dense matches of i against each neighbour j (Sec. 3.2): `NeighbourMatches` runs the matcher and keeps
-   the reverse match of a pair for the reference that will need it;
+1. dense matches of i against each neighbour j (Sec. 3.2): edgs/init/tasks.py plans which pairs are
+   matched (once per pair, both directions) and runs them, in this process or on a cluster;
 2. triangulation of every reference pixel with each neighbour (Sec. 3.3): `triangulate_reference`;
 3. the confidence and reprojection tests, the sampling distribution p^i and M pixels drawn from it
    (Sec. 3.4): `passing_matches`, sampling.py, `best_points`; optionally a multi-view re-solve of the
@@ -29,33 +29,6 @@ from edgs.init.triangulation import (
 from edgs.scene.cameras import Camera
 from edgs.scene.scene import Scene
 from edgs.timing import StageTimer
-
-
-class NeighbourMatches:
-    """Dense matches (warp (H, W, 2), confidence (H, W)) of reference views against their neighbours.
-
-    The matcher runs both directions of a pair at once; the reverse match is kept only when `needed`
-    (a set of (reference, neighbour) view pairs) asks for it, and handed out once.
-    """
-
-    def __init__(self, scene: Scene, matcher, needed: set[tuple[int, int]]) -> None:
-        self.scene, self.matcher, self.needed = scene, matcher, needed
-        self.store: dict[tuple[int, int], tuple] = {}
-        self.pairs_run = 0
-
-    def get(self, a: int, b: int):
-        """The match of view a's pixels in view b."""
-        if (a, b) in self.store:
-            return self.store.pop((a, b))
-        ab, ba = self.matcher.match_both(self.scene.image(a), self.scene.image(b))
-        self.pairs_run += 1
-        if (b, a) in self.needed:
-            self.store[(b, a)] = ba
-        return ab
-
-    def of_reference(self, reference: int, neighbours: list[int]) -> list:
-        """The matches of `reference` against each of its neighbours, in their order."""
-        return [self.get(reference, j) for j in neighbours]
 
 
 def triangulate_reference(ref_cam: Camera, nb_cams: list[Camera], matches: list, min_confidence: float = 0.0) -> dict:

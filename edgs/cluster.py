@@ -1,0 +1,84 @@
+"""Dask distributed clusters for `edgs init` and `edgs bench` (the optional extra `pip install
+edgs[cluster]`; docs/scaling.md says why Dask and how to run a cluster).
+
+    with dask_client(workers=2) as client:              # a LocalCluster of 2 processes, 1 thread each
+        ...
+    with dask_client(address="tcp://host:8786") as client:  # an existing scheduler (`dask scheduler`)
+        ...
+
+Tasks are submitted with `retries=TASK_RETRIES`; a worker that dies has its tasks rescheduled by the
+scheduler (and the results it held recomputed), which is what makes a lost worker harmless.
+"""
+from __future__ import annotations
+
+import logging
+from contextlib import contextmanager
+
+from edgs.errors import EdgsError
+
+# a task that raises is tried this many more times; a task whose worker dies is rescheduled by the
+# scheduler (up to its distributed.scheduler.allowed-failures, 3 by default)
+TASK_RETRIES = 3
+CONNECT_TIMEOUT_S = 30
+WAIT_FOR_WORKERS_S = 300
+
+
+def import_distributed():
+    """The `distributed` module, or an EdgsError that says how to install it."""
+    try:
+        import distributed
+    except ImportError as exc:
+        raise EdgsError("--workers / --cluster need Dask distributed: pip install 'edgs[cluster]' "
+                        f"(or pip install dask distributed): {exc}") from None
+    return distributed
+
+
+@contextmanager
+def dask_client(workers: int = 0, address: str = ""):
+    """A distributed.Client, closed on exit.
+
+    address: an existing scheduler ("tcp://host:8786"); with workers > 0 as well, waits (up to
+    WAIT_FOR_WORKERS_S) until that many workers have joined it, else until one has. Without an address, a
+    LocalCluster of `workers` worker processes with one thread each is started here and shut down on exit.
+    """
+    distributed = import_distributed()
+    if not address and workers < 1:
+        raise EdgsError("a Dask cluster needs --workers N (N >= 1) or --cluster ADDRESS")
+    cluster = None
+    try:
+        if address:
+            client = distributed.Client(address, timeout=CONNECT_TIMEOUT_S)
+        else:
+            cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                               dashboard_address=None, silence_logs=logging.ERROR)
+            client = distributed.Client(cluster)
+    except (OSError, TimeoutError) as exc:
+        if cluster is not None:
+            cluster.close()
+        raise EdgsError(f"cannot reach the Dask scheduler {address or '(local cluster)'}: {exc}") from None
+    try:
+        try:
+            client.wait_for_workers(max(workers, 1), timeout=WAIT_FOR_WORKERS_S)
+        except TimeoutError:
+            raise EdgsError(f"the Dask scheduler {address} has fewer than {max(workers, 1)} workers after "
+                            f"{WAIT_FOR_WORKERS_S} s") from None
+        yield client
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def describe(client, address: str = "") -> dict:
+    """What a run records about the cluster it ran on: the scheduler's address, the number of workers
+    and threads, and whether it was a LocalCluster started for the run."""
+    workers = client.scheduler_info().get("workers", {})
+    return {"executor": "dask", "scheduler": address or client.scheduler.address, "local": not address,
+            "workers": len(workers), "threads": int(sum(w.get("nthreads", 0) for w in workers.values()))}
+
+
+def worker_pids(client) -> dict[str, int]:
+    """{worker address: its process id} (the processes a test kills to lose a worker)."""
+    import os
+
+    return client.run(os.getpid)
