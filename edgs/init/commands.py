@@ -3,8 +3,9 @@
 Writes DIR/init.ply (3DGS .ply, the scene's world frame), DIR/init.json
 ({"num_gaussians", "seconds", "config", "matching" (coverage and epipolar distance over the
 references), "step0_train" (PSNR and mean alpha of the init rendered at SH degree 0 on
-training views), "info" (with "per_reference" stats)}) and DIR/init_matches.png (the matches,
-confidences and coverage of the first reference view). All writes are atomic.
+training views), "info" (with "per_reference" stats and "ran_on": serial, or the Dask cluster of
+--workers N / --cluster ADDRESS)}) and DIR/init_matches.png (the matches, confidences and coverage of
+the first reference view). All writes are atomic.
 """
 from __future__ import annotations
 
@@ -62,6 +63,12 @@ def add_parser(subparsers) -> None:
     p.add_argument("--point-cloud", default=None, help=".ply with colours used instead of matching (default: none, dense matching)")
     p.add_argument("--device", default=d.device, help="torch device of the matcher (RoMa)")
     p.add_argument("--seed", type=int, default=d.seed, help="random seed of k-means and sampling")
+    p.add_argument("--workers", type=int, default=d.workers,
+                   help="match and triangulate the references on a local Dask cluster of N worker processes "
+                        "(same result; needs pip install 'edgs[cluster]'; default: in this process)")
+    p.add_argument("--cluster", default=d.cluster, metavar="ADDRESS",
+                   help="run them on an existing Dask scheduler instead, e.g. tcp://host:8786 (the scene must "
+                        "be at the same path on every worker; docs/scaling.md)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run_init)
 
@@ -81,6 +88,7 @@ def config_from_args(args: argparse.Namespace):
         scale_knn=args.scale_knn if args.scale_knn else None, use_alpha_mask=not args.no_alpha_mask,
         fill_holes=args.fill_holes, fill_colour_tolerance=args.fill_colour_tolerance,
         tau_epipolar_px=args.tau_epipolar_px or None, device=args.device, seed=args.seed,
+        workers=args.workers, cluster=args.cluster,
     )
 
 
@@ -151,7 +159,9 @@ def run_init(args: argparse.Namespace) -> int:
 
     config = config_from_args(args)
     config.validate()
-    scene = load_scene(args.scene, format=args.format, data_factor=args.data_factor, test_every=args.test_every)
+    # workers load the images themselves: give them the scene's absolute path
+    path = Path(args.scene).resolve() if config.workers or config.cluster else args.scene
+    scene = load_scene(path, format=args.format, data_factor=args.data_factor, test_every=args.test_every)
     check_init_memory(scene, config)
     from edgs.scene.scene import resolve_background
 
@@ -175,6 +185,9 @@ def run_init(args: argparse.Namespace) -> int:
     if m:
         print(f"  coverage {100 * m['coverage']:.1f} % of reference pixels, epipolar distance of accepted matches "
               f"median {m['epipolar_median_px']:.2f} px / p90 {m['epipolar_p90_px']:.2f} px, filled {m['filled']}")
+    ran_on = result.info.get("ran_on", {})
+    if ran_on.get("executor") == "dask":
+        print(f"  references matched and triangulated on {ran_on['workers']} Dask workers ({ran_on['scheduler']})")
     print(f"  step-0 render of {len(step0['views'])} training views: PSNR {step0['psnr']:.2f} dB, "
           f"mean alpha {step0['mean_alpha']:.3f}")
     return 0
