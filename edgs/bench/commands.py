@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import shlex
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 from edgs.errors import EdgsError
@@ -36,6 +37,12 @@ def add_parser(subparsers) -> None:
     p.add_argument("--report-only", action="store_true", help="only regenerate the report from existing results")
     p.add_argument("--list", action="store_true", help="print the jobs and exit")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--workers", type=int, default=0,
+                   help="run the suite's runs on a local Dask cluster of N worker processes, N runs at a time "
+                        "(same result files; needs pip install 'edgs[cluster]')")
+    p.add_argument("--cluster", default="", metavar="ADDRESS",
+                   help="run them on an existing Dask scheduler instead, e.g. tcp://host:8786 (workers with "
+                        "--nthreads 1 and the scenes and --out at the same paths; docs/scaling.md)")
     p.set_defaults(func=run)
 
 
@@ -123,15 +130,20 @@ def run(args) -> int:
         from edgs.bench.suites import PRESETS
         from edgs.bench.trainer_runner import TrainerRunner
 
-        specs = [materialize(s, Path(args.out) / "scenes") for s in specs]
-        runner = TrainerRunner(device=args.device, progress=not args.no_progress)
+        on_cluster = bool(args.workers or args.cluster)
+        if on_cluster:  # the workers write run folders and read scenes: absolute paths
+            store = ResultStore(Path(args.out).resolve())
+        specs = [materialize(s, store.root / "scenes") for s in specs]
+        runner = TrainerRunner(device=args.device, progress=not args.no_progress and not on_cluster)
         only = (PRESETS.get(args.suite) or {}).get("suite_scenes", {})
-        for s in suites:
-            suite_specs = [x for x in specs if x.name in only[s.name]] if s.name in only else specs
-            summary = run_suite(s, suite_specs, budget, store, runner, command=command,
-                                progress=not args.no_progress, force=args.force, stale=args.stale)
-            print(f"edgs bench {s.name}: ran {summary.ran}, kept {summary.kept}, reused {summary.reused}, "
-                  f"skipped {summary.skipped}, failed {summary.failed}")
+        with suite_runs(args) as make_runs:
+            for s in suites:
+                suite_specs = [x for x in specs if x.name in only[s.name]] if s.name in only else specs
+                summary = run_suite(s, suite_specs, budget, store, runner, command=command,
+                                    progress=not args.no_progress, force=args.force, stale=args.stale,
+                                    runs=make_runs())
+                print(f"edgs bench {s.name}: ran {summary.ran}, kept {summary.kept}, reused {summary.reused}, "
+                      f"skipped {summary.skipped}, failed {summary.failed}")
     figures = Path(args.figures) if args.figures else Path(args.report).parent / "figures"
     from edgs.bench.suites import SUITES
 
@@ -142,6 +154,24 @@ def run(args) -> int:
     path = write_report(args.report, report_suites, store, [x.name for x in specs], figures, command)
     print(f"edgs bench: report {path}")
     return 0
+
+
+@contextmanager
+def suite_runs(args):
+    """A maker of each suite's `runs` for run_suite: SerialRuns, or DaskRuns on the cluster of --workers N /
+    --cluster ADDRESS (opened here, closed on exit)."""
+    from edgs.bench.runner import SerialRuns
+
+    if not (args.workers or args.cluster):
+        yield SerialRuns
+        return
+    from edgs.bench.distributed import DaskRuns
+    from edgs.cluster import dask_client, describe
+
+    with dask_client(args.workers, args.cluster) as client:
+        where = describe(client, args.cluster)
+        print(f"edgs bench: runs on {where['workers']} Dask workers ({where['threads']} threads) at {where['scheduler']}")
+        yield lambda: DaskRuns(client)
 
 
 def main(argv: list[str] | None = None) -> int:  # python -m edgs.bench.commands

@@ -8,7 +8,9 @@ retrained. Failed and skipped configurations are retried on the next run.
 
 The runner is injected: any callable `runner(job) -> dict` (see `RunOutput`) with an
 optional `capabilities()` -> {name: (available, reason)}; `edgs.bench.trainer_runner`
-provides the real one, tests use fakes.
+provides the real one, tests use fakes. Where the runs happen is injected too: `SerialRuns`
+(here, one after another) or edgs.bench.distributed.DaskRuns (the tasks of a Dask cluster); the
+result files are written by `run_suite` in this process either way, each once its run has finished.
 """
 from __future__ import annotations
 
@@ -203,60 +205,114 @@ class SuiteRunSummary:
 
 def run_suite(suite: Suite, scenes: list[SceneSpec], budget: Budget, store: ResultStore,
               runner: Runner, runs_root: str | Path | None = None, command: str = "",
-              progress: bool = True, force: bool = False, stale: bool = False) -> SuiteRunSummary:
+              progress: bool = True, force: bool = False, stale: bool = False, runs=None) -> SuiteRunSummary:
     """Run every configuration of `suite` on every scene (resumable, see the module docstring).
 
     force: recompute everything; stale: also recompute results made by other code
-    (`code_version`), and do not copy such results from other suites."""
+    (`code_version`), and do not copy such results from other suites. runs: where the runs happen,
+    `SerialRuns()` (the default: here, one after another) or edgs.bench.distributed.DaskRuns (on a
+    cluster, several at once). Either way every result file is written here, once its run has finished,
+    so a run that died is never recorded; a job whose recipe is running already waits for that run and
+    copies its result, as it would after it in a serial run."""
     from tqdm import tqdm
 
     runs_root = Path(runs_root) if runs_root else store.root / "runs"
+    runs = runs if runs is not None else SerialRuns()
     summary = SuiteRunSummary()
     capabilities = runner.capabilities() if hasattr(runner, "capabilities") else {}
     jobs = [Job(suite.name, scene, config, budget, runs_root / suite.name / scene.name / config.name)
             for scene in scenes for config in suite.configs]
-    bar = tqdm(jobs, desc=f"bench {suite.name}", unit="run", disable=not progress)
-    for job in bar:
-        bar.set_postfix_str(f"{job.scene.name}/{job.config.name}")
+    bar = tqdm(total=len(jobs), desc=f"bench {suite.name}", unit="run", disable=not progress)
+    running: dict[str, dict] = {}  # fingerprint -> base record of the job that runs that recipe
+    waiting: dict[str, list[Job]] = {}  # fingerprint -> later jobs with that recipe
+
+    def settle(job: Job) -> None:
+        """Keep, copy, skip, queue behind a running recipe, or submit `job`."""
         fp = job.fingerprint()
         existing = store.load(suite.name, job.scene.name, job.config.name)
         current = not stale or (existing or {}).get("code_version") == code_version()
         if not force and existing and existing.get("status") == "ok" and existing.get("fingerprint") == fp and current:
             summary.kept += 1
-            continue
+            return bar.update()
+        if fp in running:
+            return waiting.setdefault(fp, []).append(job)
         base = _base_record(job, fp, command)
         other = None if force else store.find_ok(job.scene.name, fp, code_version() if stale else None)
         if other is not None:
-            record = {**other, **base, "status": "ok", "reused_from": f"{other['suite']}/{other['config']}"}
-            for key in ("created", "elapsed", "run_dir", "machine", "command", "code_version", "git_commit"):
-                record[key] = other.get(key)
-            store.save(record)
+            store.save(_reused_record(other, base))
             summary.reused += 1
-            continue
+            return bar.update()
         need = job.config.requires
         if need and not capabilities.get(need, (False, f"runner does not provide '{need}'"))[0]:
             reason = capabilities.get(need, (False, f"runner does not provide '{need}'"))[1]
             store.save({**base, "status": "skipped", "reason": reason})
             summary.skipped += 1
-            continue
-        start = time.perf_counter()
-        try:
-            output = runner(job)
-        except KeyboardInterrupt:
-            raise
-        except Exception as exc:  # one broken configuration must not stop the suite
-            store.save({**base, "status": "failed", "reason": f"{type(exc).__name__}: {exc}",
-                        "traceback": traceback.format_exc(), "elapsed": time.perf_counter() - start})
-            summary.failed += 1
-            tqdm.write(f"bench {suite.name}: {job.scene.name}/{job.config.name} failed: {exc}")
-            continue
-        if output.get("skipped"):
-            store.save({**base, "status": "skipped", "reason": output["skipped"]})
+            return bar.update()
+        running[fp] = base
+        runs.submit(runner, job)
+
+    for job in jobs:
+        settle(job)
+    for job, outcome in runs.completed():
+        fp = job.fingerprint()
+        store.save({**running.pop(fp), **outcome})
+        if outcome["status"] == "ok":
+            summary.ran += 1
+        elif outcome["status"] == "skipped":
             summary.skipped += 1
-            continue
-        store.save({**base, **output, "status": "ok", "elapsed": time.perf_counter() - start})
-        summary.ran += 1
+        else:
+            summary.failed += 1
+            tqdm.write(f"bench {suite.name}: {job.scene.name}/{job.config.name} failed: {outcome['reason']}")
+        bar.set_postfix_str(f"{job.scene.name}/{job.config.name}")
+        bar.update()
+        for later in waiting.pop(fp, []):
+            settle(later)
+    bar.close()
     return summary
+
+
+def _reused_record(other: dict, base: dict) -> dict:
+    """The record of a job whose recipe finished elsewhere (`other`): its results, with where, when and by
+    which code they were made."""
+    record = {**other, **base, "status": "ok", "reused_from": f"{other['suite']}/{other['config']}"}
+    for key in ("created", "elapsed", "run_dir", "machine", "command", "code_version", "git_commit"):
+        record[key] = other.get(key)
+    return record
+
+
+def attempt(runner: Runner, job: Job) -> dict:
+    """One run of `job`: what its record adds to the base record (wherever it ran): "created" (when the run
+    started) and {**output, "status": "ok", "elapsed"}, {"status": "skipped", "reason"} when the runner
+    skips it, or {"status": "failed", "reason", "traceback", "elapsed"} when it raises (one broken
+    configuration must not stop the suite)."""
+    created, start = _now(), time.perf_counter()
+    try:
+        output = runner(job)
+    except KeyboardInterrupt:
+        raise
+    except Exception as exc:
+        return {"created": created, "status": "failed", "reason": f"{type(exc).__name__}: {exc}",
+                "traceback": traceback.format_exc(), "elapsed": time.perf_counter() - start}
+    if output.get("skipped"):
+        return {"created": created, "status": "skipped", "reason": output["skipped"]}
+    return {"created": created, **output, "status": "ok", "elapsed": time.perf_counter() - start}
+
+
+class SerialRuns:
+    """run_suite's runs in this process, one after another in the order they were submitted (a run
+    submitted while `completed` is being read is run after the others)."""
+
+    def __init__(self) -> None:
+        self.queue: list[tuple[Runner, Job]] = []
+
+    def submit(self, runner: Runner, job: Job) -> None:
+        self.queue.append((runner, job))
+
+    def completed(self):
+        """(job, attempt outcome) of each submitted run, as it finishes."""
+        while self.queue:
+            runner, job = self.queue.pop(0)
+            yield job, attempt(runner, job)
 
 
 def _sweep_x(job: Job):
@@ -287,8 +343,13 @@ def _base_record(job: Job, fp: str, command: str) -> dict:
         "command": command,
         "code_version": code_version(),
         "git_commit": git_commit(),
-        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "created": _now(),
     }
+
+
+def _now() -> str:
+    """The UTC time, to the second (ISO 8601)."""
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
 
 def estimate_seconds(jobs: list[Job], store: ResultStore,
