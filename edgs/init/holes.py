@@ -141,7 +141,8 @@ def gate_holes(candidates: HoleCandidates, views: list[int], cameras: dict[int, 
                colour_tolerance: float, min_votes: int = 2, depth_margin: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
     """Choose each sample's depth by the votes of `views` (see the module docstring).
 
-    images: callable view -> (H, W, 3) image. Returns (kept (F,) bool, points (F_kept, 3)).
+    images: callable view -> (H, W, 3) image; depth: callable view -> (H, W) z-buffer of the matched
+    points (a MatchedDepth, or z-buffers built elsewhere). Returns (kept (F,) bool, points (F_kept, 3)).
     """
     f, c = candidates.depths.shape
     if f == 0:

@@ -16,7 +16,6 @@ import numpy as np
 
 from edgs.gaussians import Gaussians
 from edgs.init.config import InitConfig
-from edgs.init.holes import MatchedDepth, gate_holes
 from edgs.init.neighbours import nearest_neighbours, select_reference_views
 from edgs.init.pointcloud_path import pointcloud_parts
 from edgs.init.report import matching_summary
@@ -91,32 +90,32 @@ def matched_gaussians(scene: Scene, config: InitConfig, progress: bool, timer: S
     first reference (InitResult.preview).
 
     Reference views and their neighbours (Sec. 3.2), then per reference its dense matches (Sec. 3.2) and
-    process_reference (triangulation, sampling, colour and SH: Sec. 3.3-3.5) as tasks (edgs/init/tasks.py)
-    in this process or on a Dask cluster (config.workers / config.cluster), then hole filling. Each
+    process_reference (triangulation, sampling, colour and SH: Sec. 3.3-3.5), then hole filling, as tasks
+    (edgs/init/tasks.py) in this process or on a Dask cluster (config.workers / config.cluster). Each
     reference draws from its own Generator, reference_rng(config.seed, view index), so where the tasks
-    ran does not change the result. On a cluster the stage seconds are summed over the workers.
+    ran does not change the result. The stage seconds are summed over the tasks, wherever they ran.
     """
     with timer.stage("neighbours"):  # Sec. 3.2
         refs = reference_views(scene, config)
         nbs = neighbour_views(scene, refs, config.num_neighbours, config)
     plan = MatchPlan(refs, nbs)
-    with open_executor(config) as executor:  # Sec. 3.2-3.5, reference by reference
-        outputs = executor.run(ReferenceWork(scene, plan, config, background), progress)
+    work = ReferenceWork(scene, plan, config, background)
+    with open_executor(config) as executor:
+        outputs = executor.run(work, progress)  # Sec. 3.2-3.5, reference by reference
         add_seconds(timer, executor.seconds, *(out.seconds for out in outputs))
-        ran_on = dict(executor.description)
-    parts = [out.part for out in outputs]
-    if config.fill_holes > 0:  # not in the paper
-        with timer.stage("sampling"):
+        parts = [out.part for out in outputs]
+        if config.fill_holes > 0:  # not in the paper
             gate_count = min(config.fill_gate_views, len(scene.train_ids) - 1)
-            fill_holes(scene, parts, neighbour_views(scene, refs, gate_count, config), config)
+            fill_holes(executor, work, parts, neighbour_views(scene, refs, gate_count, config), progress, timer)
+        ran_on = dict(executor.description)
     info = {"references": refs, "neighbours": {str(k): v for k, v in nbs.items()},
             "pairs_matched": len(plan.pairs()), "ran_on": ran_on}
     return parts, info, outputs[0].preview
 
 
 def open_executor(config: InitConfig):
-    """Where the reference tasks run: a DaskExecutor when config.workers or config.cluster ask for a
-    cluster (edgs/init/distributed.py), else a SerialExecutor (this process). Use it as a context manager."""
+    """Where the init's tasks run: a DaskExecutor when config.workers or config.cluster ask for a cluster
+    (edgs/init/distributed.py), else a SerialExecutor (this process). Use it as a context manager."""
     if config.workers or config.cluster:
         from edgs.init.distributed import DaskExecutor
 
@@ -131,21 +130,30 @@ def add_seconds(timer: StageTimer, *seconds: dict) -> None:
             timer.seconds[stage] = timer.seconds.get(stage, 0.0) + value
 
 
-def fill_holes(scene: Scene, parts: list[ReferencePoints], gate_views: dict[int, list[int]], config: InitConfig) -> None:
-    """Gate each reference's unmatched samples (holes.gate_holes) against its `gate_views`
-    and append the kept ones: DC colour, sigma = scale_k * depth / focal / sqrt(fill_holes)."""
-    matched = np.concatenate([p.points for p in parts])
-    depth = MatchedDepth(scene.cameras, matched)
-    for part in parts:
-        holes, part.holes = part.holes, None
-        if holes is None or len(holes.pixels) == 0:
-            continue
-        kept, points = gate_holes(holes, gate_views[part.reference], scene.cameras, scene.image, depth,
-                                  config.fill_colour_tolerance)
-        z = project(scene.cameras[part.reference].projection, points)[1]
-        part.append(holes.pixels[kept], points, holes.colours[kept],
-                    pixel_scale(z, holes.focal, config.scale_k) / np.sqrt(config.fill_holes))
-        part.stats.update({"filled": int(kept.sum()), "fill_rejected": int((~kept).sum())})
+def fill_holes(executor, work: ReferenceWork, parts: list[ReferencePoints], gate_views: dict[int, list[int]],
+               progress: bool, timer: StageTimer) -> None:
+    """Gate each reference's unmatched samples (holes.gate_holes, one task per reference on `executor`)
+    against its `gate_views` and the z-buffers of all matched points, and append the kept ones: DC
+    colour, sigma = scale_k * depth / focal / sqrt(fill_holes). Its seconds count as "sampling"."""
+    config = work.config
+    holes = {}
+    with timer.stage("sampling"):
+        matched = np.concatenate([p.points for p in parts])
+        for part in parts:
+            candidates, part.holes = part.holes, None
+            if candidates is not None and len(candidates.pixels):
+                holes[part.reference] = candidates
+    gates = executor.gate_holes(work, matched, holes, gate_views, progress)
+    add_seconds(timer, {"sampling": sum(gate.seconds for gate in gates.values())})
+    with timer.stage("sampling"):
+        for part in parts:
+            if part.reference not in holes:
+                continue
+            candidates, gate = holes[part.reference], gates[part.reference]
+            z = project(work.scene.cameras[part.reference].projection, gate.points)[1]
+            part.append(candidates.pixels[gate.kept], gate.points, candidates.colours[gate.kept],
+                        pixel_scale(z, candidates.focal, config.scale_k) / np.sqrt(config.fill_holes))
+            part.stats.update({"filled": int(gate.kept.sum()), "fill_rejected": int((~gate.kept).sum())})
 
 
 def outside_masks(scene: Scene, points: np.ndarray) -> np.ndarray:

@@ -8,8 +8,11 @@ process (`SerialExecutor`, the default) or on the workers of a Dask cluster (edg
 * `match_pair`: the dense matches of one pair (Sec. 3.2).
 * `reference_task`: process_reference (Sec. 3.3-3.5) with the reference's own Generator
   (reference.reference_rng) and its own StageTimer.
+* `gate_task`: hole filling's gate of one reference's candidates (holes.gate_holes), once every
+  reference is done (it needs the z-buffers of all matched points).
 
-An executor's `run(work, progress)` returns one ReferenceOutput per reference, in reference order. Since
+An executor's `run(work, progress)` returns one ReferenceOutput per reference, in reference order, and
+its `gate_holes(...)` one HoleGate per reference with hole candidates. Since
 every task is a pure function of the scene, the plan and the config, the result never depends on where
 or in which order the tasks ran.
 """
@@ -21,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from edgs.init.config import InitConfig
+from edgs.init.holes import HoleCandidates, MatchedDepth, gate_holes
 from edgs.init.reference import process_reference, reference_rng
 from edgs.init.splats import ReferencePoints
 from edgs.scene.scene import Scene
@@ -126,6 +130,24 @@ def reference_task(scene: Scene, ref: int, neighbours: list[int], sources: list[
     return ReferenceOutput(part, seconds, preview)
 
 
+@dataclass
+class HoleGate:
+    """What gating one reference's hole candidates gives: kept (F,) bool, the kept points (F_kept, 3) and
+    the seconds it took (the z-buffers it built included)."""
+
+    kept: np.ndarray
+    points: np.ndarray
+    seconds: float
+
+
+def gate_task(scene: Scene, holes: HoleCandidates, views: list[int], depth, config: InitConfig) -> HoleGate:
+    """holes.gate_holes of one reference's candidates against `views`; depth: view -> z-buffer (H, W) of
+    all matched points (holes.MatchedDepth)."""
+    t0 = time.perf_counter()
+    kept, points = gate_holes(holes, views, scene.cameras, scene.image, depth, config.fill_colour_tolerance)
+    return HoleGate(kept, points, time.perf_counter() - t0)
+
+
 def match_preview(part: ReferencePoints, neighbours: list[int], matches: list, covered: np.ndarray) -> dict:
     """InitResult.preview of one reference: its neighbours, their warps (H, W, 2) and confidences (H, W),
     the sampled pixels, the covered pixels (H*W,) bool and the reference's stats."""
@@ -167,6 +189,14 @@ class SerialExecutor:
             outputs.append(reference_task(work.scene, r, plan.neighbours[r], sources, work.config, work.background,
                                           keep_preview=not outputs))
         return outputs
+
+    def gate_holes(self, work: ReferenceWork, matched: np.ndarray, holes: dict[int, HoleCandidates],
+                   gate_views: dict[int, list[int]], progress: bool) -> dict[int, HoleGate]:
+        """gate_task of each reference in `holes` against its gate_views, with the z-buffers of the
+        matched points (N, 3) built once per view."""
+        depth = MatchedDepth(work.scene.cameras, matched)
+        return {r: gate_task(work.scene, candidates, gate_views[r], depth, work.config)
+                for r, candidates in holes.items()}
 
     def close(self) -> None:
         pass
