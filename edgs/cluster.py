@@ -50,7 +50,7 @@ def dask_client(workers: int = 0, address: str = ""):
             client = distributed.Client(address, timeout=CONNECT_TIMEOUT_S)
         else:
             cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                               dashboard_address=None, silence_logs=logging.ERROR)
+                                               dashboard_address=None, silence_logs=logging.CRITICAL)
             client = distributed.Client(cluster)
     except (OSError, TimeoutError) as exc:
         if cluster is not None:
