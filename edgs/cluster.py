@@ -12,6 +12,7 @@ scheduler (and the results it held recomputed), which is what makes a lost worke
 from __future__ import annotations
 
 import logging
+import os
 from contextlib import contextmanager
 
 from edgs.errors import EdgsError
@@ -49,8 +50,9 @@ def dask_client(workers: int = 0, address: str = ""):
         if address:
             client = distributed.Client(address, timeout=CONNECT_TIMEOUT_S)
         else:
-            cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                               dashboard_address=None, silence_logs=logging.CRITICAL)
+            with kept_environment():
+                cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                                   dashboard_address=None, silence_logs=logging.CRITICAL)
             client = distributed.Client(cluster)
     except (OSError, TimeoutError) as exc:
         if cluster is not None:
@@ -69,6 +71,19 @@ def dask_client(workers: int = 0, address: str = ""):
             cluster.close()
 
 
+@contextmanager
+def kept_environment():
+    """Undo on exit what starting Dask worker processes writes into this process's environment: the nannies
+    set their pre-spawn environment (OMP_NUM_THREADS=1, MKL_NUM_THREADS=1, ...) here too, and a torch
+    imported after that would run on one thread (and give other last digits, see edgs.bench.distributed)."""
+    saved = dict(os.environ)
+    try:
+        yield
+    finally:
+        os.environ.clear()
+        os.environ.update(saved)
+
+
 def describe(client, address: str = "") -> dict:
     """What a run records about the cluster it ran on: the scheduler's address, the number of workers
     and threads, and whether it was a LocalCluster started for the run."""
@@ -79,6 +94,4 @@ def describe(client, address: str = "") -> dict:
 
 def worker_pids(client) -> dict[str, int]:
     """{worker address: its process id} (the processes a test kills to lose a worker)."""
-    import os
-
     return client.run(os.getpid)

@@ -28,8 +28,12 @@ NOT_RESULTS = {"created", "elapsed", "machine", "seconds", "run_dir", "train_dir
 def client():
     from distributed import Client, LocalCluster
 
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                      silence_logs=logging.CRITICAL) as cluster, Client(cluster) as client:
+    from edgs.cluster import kept_environment
+
+    with kept_environment():  # the nannies would leave OMP_NUM_THREADS=1 in this process
+        cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                               silence_logs=logging.CRITICAL)
+    with cluster, Client(cluster) as client:
         yield client
 
 
@@ -90,7 +94,9 @@ def test_a_run_whose_worker_dies_is_rescheduled_and_recorded_once(tmp_path, clie
     assert (marks / "alpha-edgs").read_text() == "2"  # the killed attempt and the one that finished
     records = store.records("main")
     assert len(records) == 3 and {r["status"] for r in records} == {"ok"}
-    assert store.load("main", "alpha", "edgs")["machine"]["torch_threads"] == 1  # the worker's
+    import torch
+
+    assert store.load("main", "alpha", "edgs")["machine"]["torch_threads"] == torch.get_num_threads()
 
 
 def test_equal_recipes_wait_for_the_running_one_and_are_copied(tmp_path, client):
@@ -111,3 +117,25 @@ def test_equal_recipes_wait_for_the_running_one_and_are_copied(tmp_path, client)
     summary, records = outcomes["serial"]
     assert summary.reused == 2 and sum(1 for r in records if r[2]) == 2
     assert sorted(p.name for p in marks["cluster"].iterdir()) == sorted(p.name for p in marks["serial"].iterdir())
+
+
+def test_runs_on_workers_train_on_the_serial_thread_count(generated_scene_dir, tmp_path, client):
+    """With more than 32768 Gaussians torch splits a reduction over them by thread, so a run's last digits
+    depend on its thread count (the generated scene at 1000 steps: EDGS 18.545339098618896 dB on 2 threads,
+    18.54460928997058 on 1): a run on a worker (1 thread from Dask's nanny) must train on a serial bench's."""
+    import dataclasses
+
+    from edgs.bench.distributed import DaskRuns
+    from edgs.bench.trainer_runner import TrainerRunner
+
+    budget = dataclasses.replace(BUDGETS["tiny"], steps=20, eval_every=20, num_refs=12, matches_per_ref=4000)
+    scene = SceneSpec(name="generated", path=str(generated_scene_dir.root / "colmap"))
+    suite = select_configs(SUITES["main"], ["edgs"])
+    psnr = {}
+    for name, runs in (("serial", None), ("cluster", DaskRuns(client))):
+        store = ResultStore(tmp_path / name)
+        run_suite(suite, [scene], budget, store, TrainerRunner(), progress=False, runs=runs)
+        record = store.load("main", "generated", "edgs")
+        assert record["status"] == "ok" and record["num_init_gaussians"] > 32768
+        psnr[name] = (record["metrics"]["psnr"], record["machine"]["torch_threads"])
+    assert psnr["cluster"] == psnr["serial"]

@@ -68,9 +68,13 @@ def test_a_worker_killed_mid_run_changes_nothing(generated_scene_dir, serial_cli
 
     from distributed import Client, LocalCluster
 
+    from edgs.cluster import kept_environment
+
     out = tmp_path / "killed"
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                      silence_logs=logging.CRITICAL) as cluster, Client(cluster) as client:
+    with kept_environment():  # the nannies would leave OMP_NUM_THREADS=1 in this process
+        cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                               silence_logs=logging.CRITICAL)
+    with cluster, Client(cluster) as client:
         killed, stop = [], threading.Event()
         killer = threading.Thread(target=_kill_a_worker_in_flight, args=(client, killed, stop), daemon=True)
         killer.start()

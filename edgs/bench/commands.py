@@ -43,6 +43,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--cluster", default="", metavar="ADDRESS",
                    help="run them on an existing Dask scheduler instead, e.g. tcp://host:8786 (workers with "
                         "--nthreads 1 and the scenes and --out at the same paths; docs/scaling.md)")
+    p.add_argument("--run-threads", type=int, default=0,
+                   help="torch threads of each run on the cluster (default: this process's, as in a serial bench, "
+                        "which gives its results to the last digit; other counts change the last digits)")
     p.set_defaults(func=run)
 
 
@@ -169,9 +172,10 @@ def suite_runs(args):
     from edgs.cluster import dask_client, describe
 
     with dask_client(args.workers, args.cluster) as client:
-        where = describe(client, args.cluster)
-        print(f"edgs bench: runs on {where['workers']} Dask workers ({where['threads']} threads) at {where['scheduler']}")
-        yield lambda: DaskRuns(client)
+        where, threads = describe(client, args.cluster), DaskRuns(client, threads=args.run_threads).threads
+        print(f"edgs bench: runs on {where['workers']} Dask workers at {where['scheduler']}, {where['threads']} at a "
+              f"time, {threads} torch threads each")
+        yield lambda: DaskRuns(client, threads=args.run_threads)
 
 
 def main(argv: list[str] | None = None) -> int:  # python -m edgs.bench.commands
