@@ -1,6 +1,7 @@
 """EDGS initialisation, in the order of the paper's method (Sec. 3): reference views and their nearest
 neighbours -> per reference: dense matches, triangulation, the sampling distribution p^i, colour, SH and
-scale of the sampled splats (edgs/init/reference.py) -> the union over references (edgs/init/splats.py).
+scale of the sampled splats (edgs/init/reference.py, run as tasks by edgs/init/tasks.py: in this process,
+or on a Dask cluster with edgs/init/distributed.py) -> the union over references (edgs/init/splats.py).
 Not in the paper: hole filling (edgs/init/holes.py) and the visual-hull carving of RGBA scenes. A user
 point cloud replaces the matching altogether (edgs/init/pointcloud_path.py).
 
@@ -15,12 +16,11 @@ import numpy as np
 
 from edgs.gaussians import Gaussians
 from edgs.init.config import InitConfig
-from edgs.init.holes import MatchedDepth, gate_holes
 from edgs.init.neighbours import nearest_neighbours, select_reference_views
 from edgs.init.pointcloud_path import pointcloud_parts
-from edgs.init.reference import NeighbourMatches, process_reference
 from edgs.init.report import matching_summary
 from edgs.init.splats import ReferencePoints, assemble, pixel_scale
+from edgs.init.tasks import MatchPlan, ReferenceWork, SerialExecutor
 from edgs.init.triangulation import project
 from edgs.scene.scene import Scene
 from edgs.timing import StageTimer
@@ -90,59 +90,70 @@ def matched_gaussians(scene: Scene, config: InitConfig, progress: bool, timer: S
     first reference (InitResult.preview).
 
     Reference views and their neighbours (Sec. 3.2), then per reference its dense matches (Sec. 3.2) and
-    process_reference (triangulation, sampling, colour and SH: Sec. 3.3-3.5), then hole filling. One
-    random Generator, seeded with config.seed, goes through the references in order.
+    process_reference (triangulation, sampling, colour and SH: Sec. 3.3-3.5), then hole filling, as tasks
+    (edgs/init/tasks.py) in this process or on a Dask cluster (config.workers / config.cluster). Each
+    reference draws from its own Generator, reference_rng(config.seed, view index), so where the tasks
+    ran does not change the result. The stage seconds are summed over the tasks, wherever they ran.
     """
-    from tqdm.auto import tqdm
-
-    from edgs.init.matchers import make_matcher
-
     with timer.stage("neighbours"):  # Sec. 3.2
         refs = reference_views(scene, config)
         nbs = neighbour_views(scene, refs, config.num_neighbours, config)
-    with timer.stage("matching"):
-        matcher = make_matcher(config)
-    matches = NeighbourMatches(scene, matcher, {(r, j) for r in refs for j in nbs[r]})
-    rng = np.random.default_rng(config.seed)
-    parts, preview = [], None
-    for r in tqdm(refs, desc="edgs init: match+triangulate per reference", disable=not progress, unit="ref"):
-        with timer.stage("matching"):  # Sec. 3.2
-            ref_matches = matches.of_reference(r, nbs[r])
-        part = process_reference(scene, r, nbs[r], ref_matches, config, rng, timer, background)  # Sec. 3.3-3.5
-        covered, part.covered = part.covered, None  # (H*W,) bool, kept for the first reference only
-        parts.append(part)
-        preview = preview or match_preview(part, nbs[r], ref_matches, covered)
-    if config.fill_holes > 0:  # not in the paper
-        with timer.stage("sampling"):
+    plan = MatchPlan(refs, nbs)
+    work = ReferenceWork(scene, plan, config, background)
+    with open_executor(config) as executor:
+        outputs = executor.run(work, progress)  # Sec. 3.2-3.5, reference by reference
+        add_seconds(timer, executor.seconds, *(out.seconds for out in outputs))
+        parts = [out.part for out in outputs]
+        if config.fill_holes > 0:  # not in the paper
             gate_count = min(config.fill_gate_views, len(scene.train_ids) - 1)
-            fill_holes(scene, parts, neighbour_views(scene, refs, gate_count, config), config)
-    info = {"references": refs, "neighbours": {str(k): v for k, v in nbs.items()}, "pairs_matched": matches.pairs_run}
-    return parts, info, preview
+            fill_holes(executor, work, parts, neighbour_views(scene, refs, gate_count, config), progress, timer)
+        ran_on = dict(executor.description)
+    info = {"references": refs, "neighbours": {str(k): v for k, v in nbs.items()},
+            "pairs_matched": len(plan.pairs()), "ran_on": ran_on}
+    return parts, info, outputs[0].preview
 
 
-def match_preview(part: ReferencePoints, neighbours: list[int], matches: list, covered: np.ndarray) -> dict:
-    """InitResult.preview of one reference: its neighbours, their warps (H, W, 2) and confidences (H, W),
-    the sampled pixels, the covered pixels (H*W,) bool and the reference's stats."""
-    return {"reference": part.reference, "neighbours": neighbours, "warps": [m[0] for m in matches],
-            "confidences": [m[1] for m in matches], "sampled_pixels": part.pixels, "covered": covered,
-            "stats": part.stats}
+def open_executor(config: InitConfig):
+    """Where the init's tasks run: a DaskExecutor when config.workers or config.cluster ask for a cluster
+    (edgs/init/distributed.py), else a SerialExecutor (this process). Use it as a context manager."""
+    if config.workers or config.cluster:
+        from edgs.init.distributed import DaskExecutor
+
+        return DaskExecutor.connect(config.workers, config.cluster)
+    return SerialExecutor()
 
 
-def fill_holes(scene: Scene, parts: list[ReferencePoints], gate_views: dict[int, list[int]], config: InitConfig) -> None:
-    """Gate each reference's unmatched samples (holes.gate_holes) against its `gate_views`
-    and append the kept ones: DC colour, sigma = scale_k * depth / focal / sqrt(fill_holes)."""
-    matched = np.concatenate([p.points for p in parts])
-    depth = MatchedDepth(scene.cameras, matched)
-    for part in parts:
-        holes, part.holes = part.holes, None
-        if holes is None or len(holes.pixels) == 0:
-            continue
-        kept, points = gate_holes(holes, gate_views[part.reference], scene.cameras, scene.image, depth,
-                                  config.fill_colour_tolerance)
-        z = project(scene.cameras[part.reference].projection, points)[1]
-        part.append(holes.pixels[kept], points, holes.colours[kept],
-                    pixel_scale(z, holes.focal, config.scale_k) / np.sqrt(config.fill_holes))
-        part.stats.update({"filled": int(kept.sum()), "fill_rejected": int((~kept).sum())})
+def add_seconds(timer: StageTimer, *seconds: dict) -> None:
+    """Add per-stage seconds (of tasks run elsewhere) to `timer`."""
+    for part in seconds:
+        for stage, value in part.items():
+            timer.seconds[stage] = timer.seconds.get(stage, 0.0) + value
+
+
+def fill_holes(executor, work: ReferenceWork, parts: list[ReferencePoints], gate_views: dict[int, list[int]],
+               progress: bool, timer: StageTimer) -> None:
+    """Gate each reference's unmatched samples (holes.gate_holes, one task per reference on `executor`)
+    against its `gate_views` and the z-buffers of all matched points, and append the kept ones: DC
+    colour, sigma = scale_k * depth / focal / sqrt(fill_holes). Its seconds count as "sampling"."""
+    config = work.config
+    holes = {}
+    with timer.stage("sampling"):
+        matched = np.concatenate([p.points for p in parts])
+        for part in parts:
+            candidates, part.holes = part.holes, None
+            if candidates is not None and len(candidates.pixels):
+                holes[part.reference] = candidates
+    gates = executor.gate_holes(work, matched, holes, gate_views, progress)
+    add_seconds(timer, {"sampling": sum(gate.seconds for gate in gates.values())})
+    with timer.stage("sampling"):
+        for part in parts:
+            if part.reference not in holes:
+                continue
+            candidates, gate = holes[part.reference], gates[part.reference]
+            z = project(work.scene.cameras[part.reference].projection, gate.points)[1]
+            part.append(candidates.pixels[gate.kept], gate.points, candidates.colours[gate.kept],
+                        pixel_scale(z, candidates.focal, config.scale_k) / np.sqrt(config.fill_holes))
+            part.stats.update({"filled": int(gate.kept.sum()), "fill_rejected": int((~gate.kept).sum())})
 
 
 def outside_masks(scene: Scene, points: np.ndarray) -> np.ndarray:

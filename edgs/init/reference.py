@@ -1,7 +1,7 @@
 """The work on one reference view i with its J neighbours, in the order of the paper's method:
 
-1. dense matches of i against each neighbour j (Sec. 3.2): `NeighbourMatches` runs the matcher and keeps
-   the reverse match of a pair for the reference that will need it;
+1. dense matches of i against each neighbour j (Sec. 3.2): edgs/init/tasks.py plans which pairs are
+   matched (once per pair, both directions) and runs them, in this process or on a cluster;
 2. triangulation of every reference pixel with each neighbour (Sec. 3.3): `triangulate_reference`;
 3. the confidence and reprojection tests, the sampling distribution p^i and M pixels drawn from it
    (Sec. 3.4): `passing_matches`, sampling.py, `best_points`; optionally a multi-view re-solve of the
@@ -29,33 +29,6 @@ from edgs.init.triangulation import (
 from edgs.scene.cameras import Camera
 from edgs.scene.scene import Scene
 from edgs.timing import StageTimer
-
-
-class NeighbourMatches:
-    """Dense matches (warp (H, W, 2), confidence (H, W)) of reference views against their neighbours.
-
-    The matcher runs both directions of a pair at once; the reverse match is kept only when `needed`
-    (a set of (reference, neighbour) view pairs) asks for it, and handed out once.
-    """
-
-    def __init__(self, scene: Scene, matcher, needed: set[tuple[int, int]]) -> None:
-        self.scene, self.matcher, self.needed = scene, matcher, needed
-        self.store: dict[tuple[int, int], tuple] = {}
-        self.pairs_run = 0
-
-    def get(self, a: int, b: int):
-        """The match of view a's pixels in view b."""
-        if (a, b) in self.store:
-            return self.store.pop((a, b))
-        ab, ba = self.matcher.match_both(self.scene.image(a), self.scene.image(b))
-        self.pairs_run += 1
-        if (b, a) in self.needed:
-            self.store[(b, a)] = ba
-        return ab
-
-    def of_reference(self, reference: int, neighbours: list[int]) -> list:
-        """The matches of `reference` against each of its neighbours, in their order."""
-        return [self.get(reference, j) for j in neighbours]
 
 
 def triangulate_reference(ref_cam: Camera, nb_cams: list[Camera], matches: list, min_confidence: float = 0.0) -> dict:
@@ -206,6 +179,12 @@ def hole_samples(ref_cam: Camera, image: np.ndarray, tri: dict, passes: np.ndarr
     return hole_candidates(ref_cam, image, covered, depth, wanted, count, rng)
 
 
+def reference_rng(seed: int, ref: int) -> np.random.Generator:
+    """The random Generator of reference view `ref` (its view index in the scene, not its position in the
+    list of references): the child `ref` of SeedSequence(seed), independent of every other reference's."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(ref,)))
+
+
 def process_reference(scene: Scene, ref: int, neighbours: list[int], matches: list, config: InitConfig,
                       rng: np.random.Generator, timer: StageTimer, background=None) -> ReferencePoints:
     """Triangulate, filter, sample, colour and scale the splats of reference view `ref` (steps 2-5 of the
@@ -220,9 +199,9 @@ def process_reference(scene: Scene, ref: int, neighbours: list[int], matches: li
     * randomness is drawn from `rng` only, in this order: the M samples (sampling.sample_pixels: one
       rng.choice without replacement when p^i is uniform, one Gumbel draw per passing pixel otherwise,
       nothing when at most M pixels pass), then, when fill_holes > 0, the hole samples
-      (holes.hole_candidates, the same way). How many numbers are drawn depends on the data, so the serial
-      result (one Generator seeded with config.seed, passed through the references in order) is
-      reproduced only by handing each reference the Generator state that the earlier references left.
+      (holes.hole_candidates, the same way). The pipeline hands each reference its own Generator,
+      `reference_rng(config.seed, ref)`, so a reference's draws do not depend on the other references
+      nor on where or in which order they run.
     """
     ref_cam = scene.cameras[ref]
     nb_cams = [scene.cameras[j] for j in neighbours]
