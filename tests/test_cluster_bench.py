@@ -121,7 +121,7 @@ def test_equal_recipes_wait_for_the_running_one_and_are_copied(tmp_path, client)
 
 def test_runs_on_workers_train_on_the_serial_thread_count(generated_scene_dir, tmp_path, client):
     """With more than 32768 Gaussians torch splits a reduction over them by thread, so a run's last digits
-    depend on its thread count (the generated scene at 1000 steps: EDGS 18.545339098618896 dB on 2 threads,
+    depend on its thread count (the generated scene at 1000 steps: EDGS 18.545626765618422 dB on 2 threads,
     18.54460928997058 on 1): a run on a worker (1 thread from Dask's nanny) must train on a serial bench's."""
     import dataclasses
 

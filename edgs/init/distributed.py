@@ -5,7 +5,7 @@ The task graph of one init:
 * the scene goes to every worker once, scattered as a `SceneOnWorkers`: cameras, split and image
   loaders, not pixels. Each worker process loads the images its tasks read from the scene's files (which
   must be at the same path on every worker) and keeps them: images are read once per worker, and never
-  sent through the client (a JPEG read is ~30x fewer bytes than the float32 image; docs/scaling.md);
+  sent through the client (a PNG is 5-8x fewer bytes than the float32 image: docs/scaling.md);
 * one task per matched pair (MatchPlan.pairs): load both images, match both directions;
 * one task per reference: reference_task on the PairMatches of its neighbours, which the scheduler
   brings from the workers that computed them, and runs where most of them already are;
