@@ -45,37 +45,48 @@ def dask_client(workers: int = 0, address: str = ""):
     distributed = import_distributed()
     if not address and workers < 1:
         raise EdgsError("a Dask cluster needs --workers N (N >= 1) or --cluster ADDRESS")
-    cluster = None
-    try:
+    with kept_environment():
         if address:
-            client = distributed.Client(address, timeout=CONNECT_TIMEOUT_S)
+            client, cluster = _connect(distributed, address), None
         else:
-            with kept_environment():
-                cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                                   dashboard_address=None, silence_logs=logging.CRITICAL)
+            cluster = local_cluster(workers)
             client = distributed.Client(cluster)
-    except (OSError, TimeoutError) as exc:
-        if cluster is not None:
-            cluster.close()
-        raise EdgsError(f"cannot reach the Dask scheduler {address or '(local cluster)'}: {exc}") from None
-    try:
         try:
-            client.wait_for_workers(max(workers, 1), timeout=WAIT_FOR_WORKERS_S)
-        except TimeoutError:
-            raise EdgsError(f"the Dask scheduler {address} has fewer than {max(workers, 1)} workers after "
-                            f"{WAIT_FOR_WORKERS_S} s") from None
-        yield client
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+            try:
+                client.wait_for_workers(max(workers, 1), timeout=WAIT_FOR_WORKERS_S)
+            except TimeoutError:
+                raise EdgsError(f"the Dask scheduler {address} has fewer than {max(workers, 1)} workers after "
+                                f"{WAIT_FOR_WORKERS_S} s") from None
+            yield client
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+
+
+def _connect(distributed, address: str):
+    try:
+        return distributed.Client(address, timeout=CONNECT_TIMEOUT_S)
+    except (OSError, TimeoutError) as exc:
+        raise EdgsError(f"cannot reach the Dask scheduler {address}: {exc}") from None
+
+
+def local_cluster(workers: int):
+    """A LocalCluster of `workers` processes with one thread each, without a dashboard or its logs (close it,
+    or use it as a context manager, within kept_environment: see there)."""
+    distributed = import_distributed()
+    with kept_environment():
+        return distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                        dashboard_address=None, silence_logs=logging.CRITICAL)
 
 
 @contextmanager
 def kept_environment():
-    """Undo on exit what starting Dask worker processes writes into this process's environment: the nannies
-    set their pre-spawn environment (OMP_NUM_THREADS=1, MKL_NUM_THREADS=1, ...) here too, and a torch
-    imported after that would run on one thread (and give other last digits, see edgs.bench.distributed)."""
+    """Undo on exit what starting Dask worker processes writes into this process's environment: a nanny
+    sets its pre-spawn environment (OMP_NUM_THREADS=1, MKL_NUM_THREADS=1, PYTHONHASHSEED, ...) here too,
+    each time it (re)starts a worker, and a torch imported or a process started after that would run on one
+    thread (and give other last digits, see edgs.bench.distributed). dask_client keeps it around the start
+    of a local cluster and around its whole life (a worker restarted after a crash sets it again)."""
     saved = dict(os.environ)
     try:
         yield

@@ -4,7 +4,6 @@ a serial bench."""
 from __future__ import annotations
 
 import json
-import logging
 import os
 import signal
 from pathlib import Path
@@ -26,14 +25,12 @@ NOT_RESULTS = {"created", "elapsed", "machine", "seconds", "run_dir", "train_dir
 
 @pytest.fixture(scope="module")
 def client():
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
-    from edgs.cluster import kept_environment
+    from edgs.cluster import kept_environment, local_cluster
 
-    with kept_environment():  # the nannies would leave OMP_NUM_THREADS=1 in this process
-        cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                               silence_logs=logging.CRITICAL)
-    with cluster, Client(cluster) as client:
+    # kept_environment: the nannies would leave OMP_NUM_THREADS=1 in this process (and in later tests)
+    with kept_environment(), local_cluster(2) as cluster, Client(cluster) as client:
         yield client
 
 

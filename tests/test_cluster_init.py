@@ -64,17 +64,13 @@ def _kill_a_worker_in_flight(client, killed: list, stop: threading.Event) -> Non
 def test_a_worker_killed_mid_run_changes_nothing(generated_scene_dir, serial_cli, tmp_path):
     """`edgs init --cluster ADDRESS` on a 2-worker LocalCluster, one worker process killed mid-run (its nanny
     starts a new one): its tasks are rescheduled, its matches recomputed, the init is the same."""
-    import logging
+    from distributed import Client
 
-    from distributed import Client, LocalCluster
-
-    from edgs.cluster import kept_environment
+    from edgs.cluster import kept_environment, local_cluster
 
     out = tmp_path / "killed"
-    with kept_environment():  # the nannies would leave OMP_NUM_THREADS=1 in this process
-        cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                               silence_logs=logging.CRITICAL)
-    with cluster, Client(cluster) as client:
+    # kept_environment: the nanny that restarts the killed worker would leave OMP_NUM_THREADS=1 in this process
+    with kept_environment(), local_cluster(2) as cluster, Client(cluster) as client:
         killed, stop = [], threading.Event()
         killer = threading.Thread(target=_kill_a_worker_in_flight, args=(client, killed, stop), daemon=True)
         killer.start()
@@ -104,3 +100,13 @@ def test_reference_streams_depend_on_the_view_index_only():
     assert not np.array_equal(a, reference_rng(0, 8).random(4))
     assert not np.array_equal(a, reference_rng(1, 7).random(4))
     assert np.array_equal(a, np.random.default_rng(np.random.SeedSequence(0).spawn(8)[7]).random(4))
+
+
+def test_a_local_cluster_leaves_this_process_environment_as_it_was(generated_scene_dir, tmp_path):
+    """Dask's nannies write OMP_NUM_THREADS=1 (and more) into the environment of the process that starts
+    them; `edgs init --workers` must not leave it there for what runs after it (a torch imported later, a
+    child process: their thread counts change results and peaks)."""
+    before = dict(os.environ)
+    assert main(["init", str(generated_scene_dir.root / "colmap"), "--out", str(tmp_path), "--workers", "1",
+                 "--refs", "2", "--samples", "100", "--quality-views", "1", "--quiet"]) == 0
+    assert dict(os.environ) == before
