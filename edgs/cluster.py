@@ -101,8 +101,3 @@ def describe(client, address: str = "") -> dict:
     workers = client.scheduler_info().get("workers", {})
     return {"executor": "dask", "scheduler": address or client.scheduler.address, "local": not address,
             "workers": len(workers), "threads": int(sum(w.get("nthreads", 0) for w in workers.values()))}
-
-
-def worker_pids(client) -> dict[str, int]:
-    """{worker address: its process id} (the processes a test kills to lose a worker)."""
-    return client.run(os.getpid)

@@ -107,10 +107,6 @@ class DaskExecutor:
         self._scene = None  # the scattered SceneOnWorkers of the current init
         self._run = uuid.uuid4().hex[:8]
 
-    @classmethod
-    def connect(cls, workers: int = 0, address: str = "") -> "DaskExecutor":
-        return cls(workers, address)
-
     def __enter__(self) -> "DaskExecutor":
         self.client = self._stack.enter_context(dask_client(self.workers, self.address))
         self.description = describe(self.client, self.address)
@@ -136,6 +132,8 @@ class DaskExecutor:
                    progress: bool) -> dict[int, HoleGate]:
         """The HoleGate of each reference in `holes`: the matched points (N, 3) go to every worker once, one
         task per gate view builds its z-buffer, one task per reference gates its candidates."""
+        if not holes:
+            return {}
         points = self.client.scatter(matched, broadcast=True, hash=False)
         first_user: dict[int, int] = {}  # view -> the first reference (in order) that gates against it
         for r in holes:

@@ -119,7 +119,7 @@ def open_executor(config: InitConfig):
     if config.workers or config.cluster:
         from edgs.init.distributed import DaskExecutor
 
-        return DaskExecutor.connect(config.workers, config.cluster)
+        return DaskExecutor(config.workers, config.cluster)
     return SerialExecutor()
 
 
