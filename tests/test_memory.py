@@ -57,9 +57,7 @@ def test_init_estimate_tracks_the_measured_peak(tmp_path):
         assert row["size"] <= row["refs"] * row["samples"] * (1 + row["fill_holes"])  # holes as the estimate counts
         assert LOW <= est / row["peak_bytes"] <= HIGH, (row, est / row["peak_bytes"])
     grown, predicted = rows[1]["peak_bytes"] - rows[0]["peak_bytes"], estimates[1] - estimates[0]
-    # since the init runs as tasks (issue 15) the measured growth is smaller (1.51x predicted, 2026-12-16):
-    # an estimate that grows faster than the peak errs on the safe side of the memory guard
-    assert 0.7 <= predicted / grown <= 1.7, (predicted, grown)
+    assert 0.7 <= predicted / grown <= 1.5, (predicted, grown)
 
 
 @pytest.fixture(scope="module")
