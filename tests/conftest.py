@@ -57,3 +57,15 @@ def chromium() -> str:
     if path is None:
         pytest.skip("chromium is not installed (apt-get install chromium; .ci/run does it where apt-get works)")
     return path
+
+
+@pytest.fixture(scope="session")
+def tiny_scene():
+    """A 12-view 64x48 generated Scene (1000 sparse points) with its images rendered once: the training
+    tests' scene (tests/test_train_run.py, test_train_batch.py, test_train_budget_run.py)."""
+    from edgs.scene.synthetic import generate_scene
+
+    scene, _ = generate_scene(n_views=12, width=64, height=48, seed=0, n_points=1000)
+    for i in range(len(scene.cameras)):
+        scene.image(i)
+    return scene

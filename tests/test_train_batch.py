@@ -25,16 +25,6 @@ W, H = 64, 48
 REFINE = {"refine_start_iter": 3, "refine_every": 3, "reset_every": 9}  # 3DGS refines inside a few steps
 
 
-@pytest.fixture(scope="module")
-def tiny_scene():
-    from edgs.scene.synthetic import generate_scene
-
-    scene, _ = generate_scene(n_views=12, width=W, height=H, seed=0, n_points=1000)
-    for i in range(len(scene.cameras)):
-        scene.image(i)
-    return scene
-
-
 def _config(tmp_path, name="run", **over):
     base = {"out": str(tmp_path / name), "steps": 12, "init": {"method": "sfm"}, "checkpoint_every": 0,
             "eval": {"steps": [], "every": 0, "save_renders": False}, "log_every": 1, "scale_schedule": False}

@@ -20,16 +20,6 @@ W, H = 64, 48
 PSNR_FLOOR_150 = 12.5
 
 
-@pytest.fixture(scope="module")
-def tiny_scene():
-    from edgs.scene.synthetic import generate_scene
-
-    scene, _ = generate_scene(n_views=12, width=W, height=H, seed=0, n_points=1000)
-    for i in range(len(scene.cameras)):  # render once for the whole module
-        scene.image(i)
-    return scene
-
-
 def _config(tmp_path, **over):
     base = {"out": str(tmp_path / "run"), "steps": 60, "init": {"method": "sfm"}, "checkpoint_every": 0,
             "eval": {"steps": [], "every": 0, "save_renders": True}, "log_every": 1}
