@@ -67,11 +67,13 @@ def thumbnail(image: np.ndarray, side: int = THUMB_SIDE) -> np.ndarray:
     return cv2.resize(grey, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA) if scale < 1 else grey
 
 
-def image_motion(previous: np.ndarray, current: np.ndarray) -> float:
-    """Median optical-flow magnitude between two thumbnails, as a fraction of their long side."""
+def image_motion(previous: np.ndarray, current: np.ndarray, dis=None) -> float:
+    """Median optical-flow magnitude between two thumbnails, as a fraction of their long side
+    (dis: a cv2 DIS flow object to reuse; one is made when None)."""
     import cv2
 
-    flow = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST).calc(previous, current, None)
+    dis = dis or cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST)
+    flow = dis.calc(previous, current, None)
     return float(np.median(np.linalg.norm(flow, axis=2))) / max(previous.shape)
 
 
@@ -113,11 +115,16 @@ def _decode(video: Path, total: int, desc: str):
 
 def score_frames(video: Path, total: int) -> tuple[np.ndarray, np.ndarray]:
     """(sharpness, image motion from the previous frame) of every decodable frame."""
+    import cv2
+
+    dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST)
     scores, motion, previous = [], [], None
     for frame in _decode(video, total, "video frames (scoring)"):
-        scores.append(sharpness(frame))
-        small = thumbnail(frame)
-        motion.append(0.0 if previous is None or previous.shape != small.shape else image_motion(previous, small))
+        grey = cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)  # once for both scores
+        scores.append(sharpness(grey))
+        small = thumbnail(grey)
+        same = previous is not None and previous.shape == small.shape
+        motion.append(image_motion(previous, small, dis) if same else 0.0)
         previous = small
     if not scores:
         raise SceneError(f"{video}: the video has no decodable frames")

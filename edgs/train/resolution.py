@@ -67,7 +67,3 @@ class LevelImages:
             camera = self.cameras[view].scaled(factor)
             self._cache[key] = (camera, downscale_image(self.images[view], camera.width, camera.height))
         return self._cache[key]
-
-    def clear(self) -> None:
-        """Drop the reduced images (once the schedule reached full resolution)."""
-        self._cache.clear()
