@@ -86,9 +86,10 @@ def plan_steps(budget_seconds: float, spent_seconds: float, step_seconds: float,
 def step_growth(strategy: str) -> float:
     """Expected mean step time over a run / the time of its first steps.
 
-    From the 2000-step bench runs (runs of `edgs bench main`, docs/performance.md): EDGS without
+    From the 2000-step runs of `edgs bench main --scenes lego,fern,dtu_scan24 --budget full` (their
+    convergence.csv: seconds per step over the run / over its first 200 steps): EDGS without
     densification 1.04 / 1.02 / 0.90 on fern / dtu_scan24 / lego (the SH degree rises, pruning removes
-    little); 3DGS from SfM points 1.6 / 2.1 (the Gaussians grow 6x / 12x); MCMC grows to its cap alike.
+    little); 3DGS from SfM points 1.6 / 2.1 (the Gaussians grow 6x / 12x); MCMC is assumed to grow alike.
     A growth guessed too low is caught by BudgetGuard, one too high only leaves time unused."""
     return 2.0 if strategy in ("3dgs", "mcmc") else 1.05
 
@@ -153,7 +154,10 @@ def probe_step_seconds(trainer, steps: int = PROBE_STEPS) -> float:
 
 
 def evaluation_seconds(trainer) -> tuple[float, float]:
-    """(curve evaluations during training, final evaluation + export) estimated from one test view."""
+    """(curve evaluations during training, final evaluation + export) estimated from one test view.
+
+    The final evaluation's allowances (x1.3 for PNG writes, x2 with LPIPS, +3 s for the .ply and the plot)
+    are rough guesses, not measurements; the guard absorbs an error in them."""
     import time
 
     from edgs.train import outputs
