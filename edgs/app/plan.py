@@ -9,7 +9,7 @@ gave on the command line always wins over the plan; every choice is printed and 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 
 CPU_BUDGET_SECONDS = 600.0
 CPU_LONG_SIDE = 512            # training resolution on a CPU, pixels (long side)
@@ -40,10 +40,8 @@ class RunPlan:
 
     def lines(self) -> list[str]:
         """One printable line per choice, with where it came from."""
-        names = ("budget_seconds", "long_side", "num_frames", "sift_max_image_size", "video_matcher",
-                 "video_frames", "num_references", "samples_per_reference")
         out = [f"device: {self.device}"]
-        for name in names:
+        for name in (f.name for f in fields(self) if f.name not in ("device", "reasons")):
             value = getattr(self, name)
             shown = "none" if value is None else value
             out.append(f"{name}: {shown} ({self.reasons.get(name, 'default')})")
