@@ -56,6 +56,16 @@ def add_parser(subparsers) -> None:
                    help="mean |RGB| difference under which a view agrees with a hole sample")
     p.add_argument("--tau-epipolar-px", type=float, default=d.tau_epipolar_px,
                    help="also reject matches farther than this from their epipolar line (px); 0 = off (the paper)")
+    p.add_argument("--consistency-views", type=int, default=d.consistency_views,
+                   help="reject matches whose points the N nearest other training views see in another colour "
+                        "(0 = off, the paper)")
+    p.add_argument("--consistency-tolerance", type=float, default=d.consistency_tolerance,
+                   help="mean |RGB| difference (3x3 blurred) under which a check view agrees with a match")
+    p.add_argument("--consistency-fraction", type=float, default=d.consistency_fraction,
+                   help="share of the check views that see a match and must agree with it")
+    p.add_argument("--consistency-max-angle", type=float, default=d.consistency_max_angle,
+                   help="a check view votes only where its ray to the point is within this angle (degrees) of "
+                        "the reference's")
     p.add_argument("--quality-views", type=int, default=8,
                    help="training views rendered from the init for its step-0 PSNR and mean alpha in init.json")
     p.add_argument("--roma-weights", default=None, help="roma_outdoor.pth (default: $EDGS_ROMA_WEIGHTS or the torch hub cache)")
@@ -87,7 +97,10 @@ def config_from_args(args: argparse.Namespace):
         fit_sh=not args.no_sh, sh_rest_mode=args.sh_rest_mode, scale_k=args.scale_k,
         scale_knn=args.scale_knn if args.scale_knn else None, use_alpha_mask=not args.no_alpha_mask,
         fill_holes=args.fill_holes, fill_colour_tolerance=args.fill_colour_tolerance,
-        tau_epipolar_px=args.tau_epipolar_px or None, device=args.device, seed=args.seed,
+        tau_epipolar_px=args.tau_epipolar_px or None, consistency_views=args.consistency_views,
+        consistency_tolerance=args.consistency_tolerance, consistency_fraction=args.consistency_fraction,
+        consistency_max_angle=args.consistency_max_angle,
+        device=args.device, seed=args.seed,
         workers=args.workers, cluster=args.cluster,
     )
 
@@ -184,7 +197,8 @@ def run_init(args: argparse.Namespace) -> int:
     print(f"edgs init: {len(result.gaussians)} Gaussians in {result.seconds['total']:.1f} s -> {out / 'init.ply'}")
     if m:
         print(f"  coverage {100 * m['coverage']:.1f} % of reference pixels, epipolar distance of accepted matches "
-              f"median {m['epipolar_median_px']:.2f} px / p90 {m['epipolar_p90_px']:.2f} px, filled {m['filled']}")
+              f"median {m['epipolar_median_px']:.2f} px / p90 {m['epipolar_p90_px']:.2f} px, inconsistent {m.get('inconsistent', 0)}, "
+              f"filled {m['filled']}")
     ran_on = result.info.get("ran_on", {})
     if ran_on.get("executor") == "dask":
         print(f"  references matched and triangulated on {ran_on['workers']} Dask workers ({ran_on['scheduler']})")

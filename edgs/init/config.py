@@ -58,6 +58,15 @@ class InitConfig:
             flat colour matches anywhere, so its triangulated points land in front of the
             object. Points that then project onto the background of any training view
             (outside the visual hull) are dropped too. Not in the paper.
+        consistency_views: check every passing match in this many of the reference's nearest
+            other training views (edgs/init/consistency.py): its point must land on a colour
+            within `consistency_tolerance` (mean |RGB|, 3x3 box-blurred) of the reference's in
+            at least `consistency_fraction` of the views that see it (within
+            `consistency_max_angle` degrees of the reference's ray: farther views see other
+            sides and occluders); rejected pixels count as
+            unmatched (hole filling may fill them). Default 16 views, tolerance 0.1, fraction
+            0.5: step-0 PSNR of the test views at the bench budget dtu_scan24 14.52 -> 15.14 dB,
+            fern 18.93 -> 19.42 (docs/results.md). 0 = off (the paper).
         fill_holes: density (relative to the matched samples) of extra samples drawn
             from the reference's pixels that no neighbour matched (textureless walls,
             sky, backdrops). Each gets a few candidate depths (the nearest matched
@@ -122,6 +131,10 @@ class InitConfig:
     sampling: str = "uniform"
     samples_per_reference: int = 20_000
     use_alpha_mask: bool = True
+    consistency_views: int = 16
+    consistency_tolerance: float = 0.1
+    consistency_fraction: float = 0.5
+    consistency_max_angle: float = 45.0
     fill_holes: float = 0.25
     fill_colour_tolerance: float = 0.1
     fill_gate_views: int = 48
@@ -157,6 +170,10 @@ class InitConfig:
             (self.tau_epipolar_px is None or self.tau_epipolar_px > 0, "tau_epipolar_px must be > 0"),
             (self.fill_colour_tolerance > 0, "fill_colour_tolerance must be > 0"),
             (self.fill_gate_views >= 1, "fill_gate_views must be >= 1"),
+            (self.consistency_views >= 0, "consistency_views must be >= 0"),
+            (self.consistency_tolerance > 0, "consistency_tolerance must be > 0"),
+            (0.0 < self.consistency_fraction <= 1.0, "consistency_fraction must be in (0, 1]"),
+            (0.0 < self.consistency_max_angle <= 180.0, "consistency_max_angle must be in (0, 180]"),
             (self.match_max_side is None or self.match_max_side >= 32, "match_max_side must be >= 32"),
             (self.workers >= 0, "workers must be >= 0"),
             (self.matcher != "pointcloud" or bool(self.point_cloud), "matcher 'pointcloud' needs point_cloud=PATH"),

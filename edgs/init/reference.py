@@ -18,6 +18,7 @@ import numpy as np
 
 from edgs.gaussians import num_sh_bases
 from edgs.init.config import InitConfig
+from edgs.init.consistency import check_views, consistent_matches
 from edgs.init.holes import HoleCandidates, hole_candidates
 from edgs.init.pixels import mean_focal_px, pixel_centres, sample_image
 from edgs.init.sampling import pass_mask, sample_pixels, sampling_weights
@@ -95,6 +96,17 @@ def match_stats(passes: np.ndarray, epipolar: np.ndarray, foreground: np.ndarray
     quantiles = np.percentile(accepted, [50, 90]) if accepted.size else [float("nan")] * 2
     return {"coverage": float(covered.sum() / max(pixels, 1)), "epipolar_median_px": float(quantiles[0]),
             "epipolar_p90_px": float(quantiles[1])}
+
+
+def consistent_passes(scene: Scene, ref: int, neighbours: list[int], tri: dict, passes: np.ndarray,
+                      config: InitConfig) -> np.ndarray:
+    """`passes` (J, H*W) without the matches that the reference's config.consistency_views nearest other
+    training views contradict (edgs/init/consistency.py)."""
+    views = check_views(scene.cameras, scene.train_ids, ref, neighbours, config.consistency_views,
+                        config.neighbour_distance)
+    return consistent_matches(tri["points"], passes, scene.image(ref), [scene.cameras[v] for v in views],
+                              [scene.image(v) for v in views], config.consistency_tolerance,
+                              config.consistency_fraction, scene.cameras[ref].center, config.consistency_max_angle)
 
 
 def best_points(tri: dict, passes: np.ndarray, pix: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -212,6 +224,9 @@ def process_reference(scene: Scene, ref: int, neighbours: list[int], matches: li
     with timer.stage("sampling"):
         foreground = foreground_mask(scene, ref, config)
         passes = passing_matches(tri, config, tau_proj, foreground)
+        matched = int(passes.any(axis=0).sum())
+        if config.consistency_views > 0:
+            passes = consistent_passes(scene, ref, neighbours, tri, passes, config)
         weights = sampling_weights(passes, tri["confidence"], config.sampling)
         pix = sample_pixels(weights, config.samples_per_reference, rng)
         points, used = best_points(tri, passes, pix)
@@ -231,6 +246,7 @@ def process_reference(scene: Scene, ref: int, neighbours: list[int], matches: li
         scales = pixel_scale(project(ref_cam.projection, points)[1], mean_focal_px(ref_cam), config.scale_k)
     stats = {"pixels": int(weights.size), "passing": int((weights > 0).sum()), "sampled": int(len(pix)),
              "multiview_refined": int(refined.sum()), "filled": 0,
+             "inconsistent": matched - int(passes.any(axis=0).sum()),
              **match_stats(passes, tri["epipolar"], foreground)}
     holes = None
     if config.fill_holes > 0:

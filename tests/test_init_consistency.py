@@ -1,0 +1,95 @@
+"""The multi-view colour consistency test of the matches (edgs/init/consistency.py) on a generated scene with
+analytic geometry: matches moved along their epipolar lines (they pass the epipolar and reprojection tests,
+their points float off the surface) are rejected; true matches are kept."""
+import numpy as np
+import pytest
+
+from edgs.init.config import InitConfig
+from edgs.init.consistency import check_views, colour_votes, blurred
+from edgs.init.matchers.pixelmap_dis import PixelmapDISMatcher
+from edgs.init.reference import consistent_passes, passing_matches, process_reference, triangulate_reference
+from edgs.init.triangulation import project
+from edgs.timing import StageTimer
+
+
+@pytest.fixture(scope="module")
+def generated():
+    from edgs.scene.synthetic import generate_scene
+
+    return generate_scene(n_views=24, width=256, height=192, seed=0)
+
+
+@pytest.fixture(scope="module")
+def moved_matches(generated):
+    """One reference, its two neighbours' dense matches with 25 % of the pixels moved along their epipolar
+    line (their point pushed to 1.35x its depth), and the (J, H*W) mask of the moved ones."""
+    scene, _ = generated
+    ref, nbs = scene.train_ids[3], [scene.train_ids[4], scene.train_ids[2]]
+    cam, nb_cams = scene.cameras[ref], [scene.cameras[j] for j in nbs]
+    matcher = PixelmapDISMatcher()
+    clean = [matcher.match(scene.image(ref), scene.image(j)) for j in nbs]
+    tri = triangulate_reference(cam, nb_cams, clean, 0.05)
+    rng = np.random.default_rng(3)
+    matches, moved = [], []
+    for j, (warp, conf) in enumerate(clean):
+        points = tri["points"][j]
+        pick = rng.random(len(points)) < 0.25
+        pick &= np.all(np.isfinite(points), axis=1)
+        far = cam.center + (points[pick] - cam.center) * 1.35
+        warp = warp.reshape(-1, 2).copy()
+        warp[pick] = project(nb_cams[j].projection, far)[0]
+        matches.append((warp.reshape(conf.shape + (2,)).astype(np.float32), conf))
+        moved.append(pick)
+    return ref, nbs, matches, np.stack(moved)
+
+
+def test_check_views_are_the_nearest_others(generated):
+    scene, _ = generated
+    ref = scene.train_ids[3]
+    views = check_views(scene.cameras, scene.train_ids, ref, [scene.train_ids[4]], 5, "scale_aware")
+    assert len(views) == 5 and ref not in views and scene.train_ids[4] not in views
+    assert set(views) <= set(scene.train_ids)
+    more = check_views(scene.cameras, scene.train_ids, ref, [scene.train_ids[4]], 8, "scale_aware")
+    assert more[:5] == views  # closest first
+
+
+def test_colour_votes_count_views_that_see_the_point(generated):
+    scene, world = generated
+    cam = scene.cameras[scene.train_ids[0]]
+    points = np.stack([cam.center + 1e3 * cam.camera_to_world[:3, 2],    # far in front of the camera
+                       cam.center - cam.camera_to_world[:3, 2]])         # behind it
+    image = blurred(scene.image(scene.train_ids[0]))
+    agree, seen = colour_votes(points, np.full((2, 3), 2.0), [cam], [image], 0.1)
+    assert seen.tolist() == [1, 0] and agree.tolist() == [0, 0]  # colours 2.0 agree with nothing in [0, 1]
+
+
+def test_moved_matches_are_rejected_and_true_ones_kept(generated, moved_matches):
+    scene, world = generated
+    ref, nbs, matches, moved = moved_matches
+    cam = scene.cameras[ref]
+    config = InitConfig()  # the defaults: 16 check views, tolerance 0.1, fraction 0.5
+    tri = triangulate_reference(cam, [scene.cameras[j] for j in nbs], matches, config.tau_corr)
+    passes = passing_matches(tri, config, config.reprojection_threshold_px(cam.width, cam.height), None)
+    off = np.abs(world.distance(tri["points"].reshape(-1, 3))).reshape(passes.shape) > 0.01 * scene.extent
+    floating = passes & moved & off
+    true = passes & ~moved & ~off
+    assert floating.sum() > 1000  # the epipolar and reprojection tests let the moved matches through
+    kept = consistent_passes(scene, ref, nbs, tri, passes, config)
+    assert not (kept & ~passes).any()
+    assert kept[floating].mean() < 0.3  # (0.16; the rest land on a similar colour: smooth regions)
+    # without the angle limit, views from the far side (occluded, other faces) reject true points
+    wide = consistent_passes(scene, ref, nbs, tri, passes, InitConfig(consistency_max_angle=180.0))
+    assert wide[true].mean() < kept[true].mean() - 0.2  # (0.46)
+    assert kept[true].mean() > 0.75  # (0.83: occlusion and shading differences cost some true ones)
+
+
+def test_process_reference_samples_fewer_floating_points(generated, moved_matches):
+    scene, world = generated
+    ref, nbs, matches, _ = moved_matches
+    share = {}
+    for views in (0, InitConfig().consistency_views):
+        config = InitConfig(samples_per_reference=3000, consistency_views=views, fill_holes=0.0)
+        part = process_reference(scene, ref, nbs, matches, config, np.random.default_rng(0), StageTimer())
+        share[views] = float((np.abs(world.distance(part.points)) > 0.01 * scene.extent).mean())
+        assert (part.stats["inconsistent"] > 0) == (views > 0)
+    assert share[0] > 0.25 and share[16] < 0.75 * share[0]  # (0.34 -> 0.22)
