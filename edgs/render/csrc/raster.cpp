@@ -427,6 +427,8 @@ void bin_fill(int64_t M, int64_t n_dense, const int32_t* camera_ids, const T* me
 // ------------------------------------------------------------------------------------------
 // compositing
 // ------------------------------------------------------------------------------------------
+template <typename T> struct Splat;
+
 template <typename T> struct RasterArgs {
     int C, D, width, height;
     const int64_t* tile_offsets;
@@ -437,18 +439,54 @@ template <typename T> struct RasterArgs {
     const T* opacities;
     const int32_t* radii;
     const T* backgrounds;  // [C, D] or null
+    const Splat<T>* splats = nullptr;  // per-entry records (make_splats), set by raster_fwd / raster_bwd
 };
 
-// Pixel range of entry e inside the tile [tx0, tx1) x [ty0, ty1) (superset of where alpha >= 1/255).
+// One entry (camera, Gaussian) as the compositing loops read it, packed in one record (64 bytes
+// for float) so that each (entry, tile) pair touches one cache line instead of one per input array;
+// limit = sigma_limit(op) is computed once per entry instead of once per tile.
+template <typename T> struct Splat {
+    T mx, my, ca, cb, cc, op;
+    double limit;
+    int32_t px0, px1, py0, py1;  // pixel box of the radii (+1 pixel), before clipping to a tile
+    T col[4];                    // the first min(D, 4) channels
+};
+
+// Records of the entries that tile_list refers to (index = entry); the others stay unset.
 template <typename T>
-inline bool pixel_box(const RasterArgs<T>& a, int32_t e, int tx0, int tx1, int ty0, int ty1, int& bx0, int& bx1,
-                      int& by0, int& by1) {
-    T mx = a.means2d[2 * e], my = a.means2d[2 * e + 1];
-    int rx = a.radii[2 * e], ry = a.radii[2 * e + 1];
-    bx0 = std::max(tx0, (int)std::floor(mx - rx) - 1);
-    bx1 = std::min(tx1, (int)std::floor(mx + rx) + 1);
-    by0 = std::max(ty0, (int)std::floor(my - ry) - 1);
-    by1 = std::min(ty1, (int)std::floor(my + ry) + 1);
+std::vector<Splat<T>> make_splats(const RasterArgs<T>& a, int64_t n_isect, int nthreads) {
+    int64_t n_entries = 0;
+    for (int64_t i = 0; i < n_isect; ++i) n_entries = std::max(n_entries, (int64_t)a.tile_list[i] + 1);
+    std::vector<Splat<T>> splats(n_entries);
+    const int nc = std::min(a.D, 4);
+#pragma omp parallel for schedule(static) num_threads(nthreads)
+    for (int64_t e = 0; e < n_entries; ++e) {
+        if (a.radii[2 * e] <= 0 && a.radii[2 * e + 1] <= 0) continue;
+        Splat<T>& s = splats[e];
+        s.mx = a.means2d[2 * e];
+        s.my = a.means2d[2 * e + 1];
+        s.ca = a.conics[3 * e];
+        s.cb = a.conics[3 * e + 1];
+        s.cc = a.conics[3 * e + 2];
+        s.op = a.opacities[e];
+        s.limit = sigma_limit(s.op);
+        const int rx = a.radii[2 * e], ry = a.radii[2 * e + 1];
+        s.px0 = (int)std::floor(s.mx - rx) - 1;
+        s.px1 = (int)std::floor(s.mx + rx) + 1;
+        s.py0 = (int)std::floor(s.my - ry) - 1;
+        s.py1 = (int)std::floor(s.my + ry) + 1;
+        for (int d = 0; d < nc; ++d) s.col[d] = a.colors[e * a.D + d];
+    }
+    return splats;
+}
+
+// Pixel range of the entry inside the tile [tx0, tx1) x [ty0, ty1) (superset of where alpha >= 1/255).
+template <typename T>
+inline bool splat_box(const Splat<T>& s, int tx0, int tx1, int ty0, int ty1, int& bx0, int& bx1, int& by0, int& by1) {
+    bx0 = std::max(tx0, s.px0);
+    bx1 = std::min(tx1, s.px1);
+    by0 = std::max(ty0, s.py0);
+    by1 = std::min(ty1, s.py1);
     return bx1 > bx0 && by1 > by0;
 }
 
@@ -615,14 +653,13 @@ void raster_fwd_tile(const RasterArgs<T>& a, int64_t tile, T* out_colors, T* out
     for (int64_t i = start; i < end && n_done < npix; ++i) {
         const int32_t e = a.tile_list[i];
         int bx0, bx1, by0, by1;
-        if (!pixel_box(a, e, tx0, tx1, ty0, ty1, bx0, bx1, by0, by1)) continue;
-        const T mx = a.means2d[2 * e], my = a.means2d[2 * e + 1];
-        const T ca = a.conics[3 * e], cb = a.conics[3 * e + 1], cc = a.conics[3 * e + 2];
-        const T op = a.opacities[e];
+        const Splat<T>& sp = a.splats[e];
+        if (!splat_box(sp, tx0, tx1, ty0, ty1, bx0, bx1, by0, by1)) continue;
+        const T mx = sp.mx, my = sp.my, ca = sp.ca, cb = sp.cb, cc = sp.cc, op = sp.op;
         T col[DT > 0 ? DT : MAX_CHANNELS];
-        for (int d = 0; d < D; ++d) col[d] = a.colors[(int64_t)e * D + d];
+        for (int d = 0; d < D; ++d) col[d] = (DT > 0 && DT <= 4) ? sp.col[d] : a.colors[(int64_t)e * D + d];
         const int32_t k1 = (int32_t)(i - start + 1);
-        const double limit = sigma_limit(op);
+        const double limit = sp.limit;
         alignas(64) T fin_lanes[TILE];  // per-lane count of pixels finished by this entry
         alignas(64) T qa[TILE], qb[TILE];  // sigma = qa + dy qb + 0.5 c dy^2 along a row
         int rows_y[TILE];
@@ -735,14 +772,13 @@ void raster_bwd_tile(const RasterArgs<T>& a, int64_t tile, const T* v_colors, co
         const int32_t e = a.tile_list[i];
         T* out = isect_grads + i * stride;
         int bx0, bx1, by0, by1;
-        if (!pixel_box(a, e, tx0, tx1, ty0, ty1, bx0, bx1, by0, by1)) continue;
-        const T mx = a.means2d[2 * e], my = a.means2d[2 * e + 1];
-        const T ca = a.conics[3 * e], cb = a.conics[3 * e + 1], cc = a.conics[3 * e + 2];
-        const T op = a.opacities[e];
+        const Splat<T>& sp = a.splats[e];
+        if (!splat_box(sp, tx0, tx1, ty0, ty1, bx0, bx1, by0, by1)) continue;
+        const T mx = sp.mx, my = sp.my, ca = sp.ca, cb = sp.cb, cc = sp.cc, op = sp.op;
         T col[DM];
-        for (int d = 0; d < D; ++d) col[d] = a.colors[(int64_t)e * D + d];
+        for (int d = 0; d < D; ++d) col[d] = (DT > 0 && DT <= 4) ? sp.col[d] : a.colors[(int64_t)e * D + d];
         const int32_t k = (int32_t)(i - start);
-        const double limit = sigma_limit(op);
+        const double limit = sp.limit;
         for (int j = 0; j < TILE; ++j) l_mx[j] = l_my[j] = l_a[j] = l_b[j] = l_c[j] = l_o[j] = l_ax[j] = l_ay[j] = 0;
         for (int j = 0; j < D * TILE; ++j) l_col[j] = 0;
         alignas(64) T qa[TILE], qb[TILE];
@@ -818,7 +854,11 @@ void raster_bwd_all(const RasterArgs<T>& a, int nthreads, const T* v_colors, con
 }
 
 template <typename T>
-void raster_fwd(const RasterArgs<T>& a, int nthreads, T* out_colors, T* out_alphas, T* out_trans, int32_t* out_last) {
+void raster_fwd(const RasterArgs<T>& args, int nthreads, T* out_colors, T* out_alphas, T* out_trans, int32_t* out_last) {
+    RasterArgs<T> a = args;
+    const int64_t n_tiles = (int64_t)a.C * ((a.width + TILE - 1) / TILE) * ((a.height + TILE - 1) / TILE);
+    const std::vector<Splat<T>> splats = make_splats(a, a.tile_offsets[n_tiles], nthreads);
+    a.splats = splats.data();
     switch (a.D) {
         case 1: raster_fwd_all<T, 1>(a, nthreads, out_colors, out_alphas, out_trans, out_last); break;
         case 3: raster_fwd_all<T, 3>(a, nthreads, out_colors, out_alphas, out_trans, out_last); break;
@@ -829,9 +869,12 @@ void raster_fwd(const RasterArgs<T>& a, int nthreads, T* out_colors, T* out_alph
 
 // Backward: per-intersection gradients (no atomics), then a sequential, ordered sum per entry.
 template <typename T>
-void raster_bwd(const RasterArgs<T>& a, int nthreads, int64_t n_isect, const T* v_colors, const T* v_alphas,
+void raster_bwd(const RasterArgs<T>& args, int nthreads, int64_t n_isect, const T* v_colors, const T* v_alphas,
                 const T* trans_final, const int32_t* lasts, int absgrad, T* isect_grads, T* v_means2d, T* v_conics,
                 T* v_opacities, T* v_feats, T* v_abs) {
+    RasterArgs<T> a = args;
+    const std::vector<Splat<T>> splats = make_splats(a, n_isect, nthreads);
+    a.splats = splats.data();
     const int D = a.D;
     const int stride = 6 + D + (absgrad ? 2 : 0);
     // entries never reached by a pixel keep zero rows

@@ -1,0 +1,158 @@
+"""The trainer's real step, current tree against an earlier git revision, timed side by side.
+
+Two worker processes, one importing edgs from this tree and one from a checkout of REV (git archive
+into a temporary folder; its kernels are built from its own sources), each build the trainer on the same
+scene from the same saved state (--ply: a run's point_cloud.ply) with the same seed, run --warmup steps,
+then take turns: the parent asks one worker for one step, then the other, --repeats times, so both see
+the machine's load alike and step k of both is the same view at the same schedule step. Printed: the
+medians of the step's wall time and process CPU time (all threads) of each, their ratio, the median of
+the per-step ratios, the final loss of each (equal when the two compute the same) and each worker's
+peak RSS.
+
+    OMP_WAIT_POLICY=PASSIVE .venv/bin/python bench/bench_step.py --scene ../shared/scenes/fern \
+        --data-factor 8 --ply runs/.../point_cloud.ply --strategy edgs --at 1999 --baseline 90432a3
+
+--at STEP: the schedule step the timed steps pretend to be at (30k-step schedule: SH degree, learning
+rate, the EDGS per-step prune before 15k); 3DGS / MCMC refinement is off, as in bench/profile_step.py.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+REPO = Path(__file__).resolve().parents[1]
+
+
+def checkout(revision: str) -> Path:
+    """A temporary folder holding the files of `revision` (git archive)."""
+    folder = Path(tempfile.mkdtemp(prefix=f"edgs-step-{revision}-"))
+    archive = subprocess.run(["git", "-C", str(REPO), "archive", revision], capture_output=True, check=True)
+    subprocess.run(["tar", "-x", "-C", str(folder)], input=archive.stdout, check=True)
+    return folder
+
+
+def start_worker(tree: Path, args) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", str(tree), "--scene", args.scene,
+           "--ply", args.ply, "--strategy", args.strategy, "--at", str(args.at), "--warmup", str(args.warmup)]
+    if args.data_factor:
+        cmd += ["--data-factor", str(args.data_factor)]
+    return subprocess.Popen(cmd, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
+
+
+def ask(worker: subprocess.Popen, command: str) -> dict:
+    worker.stdin.write(command + "\n")
+    worker.stdin.flush()
+    while True:
+        line = worker.stdout.readline()
+        if not line:
+            raise SystemExit(f"worker ended early (exit {worker.wait()})")
+        if line.startswith("{"):
+            return json.loads(line)
+
+
+def worker_main(args) -> None:
+    """Build the trainer from the tree on sys.path, warm up, then answer 'step' / 'quit' on stdin."""
+    import resource
+    import time
+
+    import torch
+
+    from edgs.train import config as config_module
+    from edgs.train.config import TrainConfig
+    from edgs.train.trainer import Trainer
+
+    config = TrainConfig(scene=args.scene, data_factor=args.data_factor, steps=30_000,
+                         out=tempfile.mkdtemp(prefix="edgs-bench-step-"))
+    config.init.method, config.init.ply_path = "ply", args.ply
+    config.strategy.name = args.strategy
+    if args.strategy == "edgs" and not hasattr(config_module, "STRATEGY_ALIASES"):
+        config.strategy.name = "none"  # EDGS's strategy before it was renamed
+    config.strategy.default.refine_start_iter = 10**9  # no refinement while timing
+    config.strategy.mcmc.refine_start_iter = 10**9
+    trainer = Trainer(config, progress=False, log=lambda *a, **k: None)
+    trainer.setup()
+    step = args.at
+    for _ in range(args.warmup):
+        trainer.train_step(step)
+        step += 1
+    print(json.dumps({"ready": True, "threads": torch.get_num_threads()}), flush=True)
+    for line in sys.stdin:
+        if line.strip() != "step":
+            break
+        c0, t0 = time.process_time(), time.perf_counter()
+        out = trainer.train_step(step)
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        step += 1
+        n = int(trainer.params["means"].shape[0])
+        print(json.dumps({"wall_ms": 1e3 * wall, "cpu_ms": 1e3 * cpu, "loss": out["loss"], "gaussians": n,
+                          "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}), flush=True)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scene", required=True)
+    ap.add_argument("--data-factor", type=int, default=None)
+    ap.add_argument("--ply", required=True, help="the saved state (a run's point_cloud.ply)")
+    ap.add_argument("--strategy", default="edgs", help="edgs, 3dgs or mcmc")
+    ap.add_argument("--at", type=int, default=0, help="schedule step of the first timed step")
+    ap.add_argument("--warmup", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=15, help="timed steps per side")
+    ap.add_argument("--baseline", metavar="REV", help="git revision to time beside this tree")
+    ap.add_argument("--worker", metavar="TREE", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.worker:
+        return worker_main(args)
+    trees = {"current": REPO}
+    if args.baseline:
+        trees[args.baseline] = checkout(args.baseline)
+    workers = {name: start_worker(tree, args) for name, tree in trees.items()}
+    for worker in workers.values():
+        ask_ready(worker)
+    results: dict = {name: [] for name in workers}
+    for _ in range(args.repeats):
+        for name, worker in workers.items():
+            results[name].append(ask(worker, "step"))
+    for worker in workers.values():
+        worker.stdin.write("quit\n")
+        worker.stdin.close()
+        worker.wait()
+    report(args, results)
+
+
+def ask_ready(worker) -> None:
+    while True:
+        line = worker.stdout.readline()
+        if not line:
+            raise SystemExit(f"worker failed to start (exit {worker.wait()})")
+        if line.startswith("{"):
+            return
+
+
+def report(args, results: dict) -> None:
+    print(f"{args.scene} (data factor {args.data_factor}), {args.ply}, strategy {args.strategy}, schedule step "
+          f"{args.at}+{args.warmup}, {args.repeats} alternating steps per side, load avg {os.getloadavg()}")
+    print("| code | step wall ms (median) | step CPU ms (median) | final loss | Gaussians | peak RSS MB |")
+    print("|---|---|---|---|---|---|")
+    for name, rows in results.items():
+        print(f"| {name} | {statistics.median(r['wall_ms'] for r in rows):.1f} | "
+              f"{statistics.median(r['cpu_ms'] for r in rows):.1f} | {rows[-1]['loss']:.7f} | "
+              f"{rows[-1]['gaussians']} | {rows[-1]['rss_mb']:.0f} |")
+    names = list(results)
+    if len(names) == 2:
+        now, base = results[names[0]], results[names[1]]
+        wall = statistics.median(r["wall_ms"] for r in now) / statistics.median(r["wall_ms"] for r in base)
+        cpu = statistics.median(r["cpu_ms"] for r in now) / statistics.median(r["cpu_ms"] for r in base)
+        paired = statistics.median(a["wall_ms"] / b["wall_ms"] for a, b in zip(now, base))
+        print(f"current / {names[1]}: wall {wall:.3f}x, CPU {cpu:.3f}x, median of per-step wall ratios {paired:.3f}x")
+
+
+if __name__ == "__main__":
+    main()
