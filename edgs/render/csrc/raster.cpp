@@ -551,10 +551,17 @@ template <typename T> inline T lane_sum(const T* v) {
     return (q[0] + q[2]) + (q[1] + q[3]);
 }
 
+// Has every pixel of the tile finished (transmittance stored negative)?
+template <typename T> inline bool tile_finished(const T* trans) {
+    T open = 0;
+    for (int p = 0; p < TILE_PIX; ++p) open += trans[p] > 0 ? (T)1 : (T)0;
+    return open == 0;
+}
+
 // One row of an entry's footprint in the forward pass: W lanes from lane `base`, masked to [lo, hi).
 template <typename T, int DT, int W>
 inline void fwd_row(int base, int D_, T lo, T hi, T dy, T cdy, T op, int32_t k1, const T* qa, const T* qb,
-                    const T* lane_j, const T* col, T* tr, T* dn, int32_t* ls, T* ac, T* fin_lanes) {
+                    const T* lane_j, const T* col, T* tr, int32_t* ls, T* ac) {
     const int D = DT > 0 ? DT : D_;
     const T alpha_min = (T)ALPHA_MIN, alpha_max = (T)0.999, t_min = (T)1e-4;
 #pragma omp simd
@@ -563,33 +570,47 @@ inline void fwd_row(int base, int D_, T lo, T hi, T dy, T cdy, T op, int32_t k1,
         const T sigma = qa[j] + dy * qb[j] + cdy;
         const T vis = op * exp_vec(-sigma);
         const T alpha = vis < alpha_max ? vis : alpha_max;
-        const T m_ok = (lane_j[j] >= lo ? (T)1 : (T)0) * (lane_j[j] < hi ? (T)1 : (T)0) * ((T)1 - dn[j]) *
+        const T t = tr[j];  // < 0: the pixel has finished, -t is its final transmittance
+        const T m_ok = (lane_j[j] >= lo ? (T)1 : (T)0) * (lane_j[j] < hi ? (T)1 : (T)0) * (t > 0 ? (T)1 : (T)0) *
                        (sigma >= 0 ? (T)1 : (T)0) * (alpha >= alpha_min ? (T)1 : (T)0);
-        const T t = tr[j];
         const T next = t * (1 - alpha);
         const T m_fin = m_ok * (next <= t_min ? (T)1 : (T)0);
         const T m_use = m_ok - m_fin;
         const T w = m_use * alpha * t;
         for (int d = 0; d < D; ++d) ac[d * TILE_PIX + j] += w * col[d];
-        tr[j] = m_use > 0 ? next : t;
+        tr[j] = m_use > 0 ? next : (m_fin > 0 ? -t : t);
         ls[j] = m_use > 0 ? k1 : ls[j];
-        dn[j] += m_fin;
-        fin_lanes[j] += m_fin;
     }
 }
 
+// Per-lane gradient sums of one entry over its rows in a tile (lane = pixel column of the tile).
+// u = d loss / d opacity at a pixel; d loss / d sigma = -op u there, and sigma is a quadratic in
+// (dx, dy) with dx fixed per lane and dy per row, so the conic and mean gradients follow from the
+// per-lane sums of u, u dy and u dy^2 (bwd_entry_grads). With absgrad the per-pixel |d loss / d mean|
+// is needed, and those lanes sum the per-pixel gradients instead.
+template <typename T, int DM> struct LaneSums {
+    alignas(64) T col[DM * TILE];
+    alignas(64) T u[TILE], u_dy[TILE], u_dy2[TILE];
+    alignas(64) T mx[TILE], my[TILE], a[TILE], b[TILE], c[TILE], ax[TILE], ay[TILE];  // absgrad only
+    void clear(int D, bool absgrad) {
+        for (int j = 0; j < D * TILE; ++j) col[j] = 0;
+        for (int j = 0; j < TILE; ++j) u[j] = u_dy[j] = u_dy2[j] = 0;
+        if (absgrad)
+            for (int j = 0; j < TILE; ++j) mx[j] = my[j] = a[j] = b[j] = c[j] = ax[j] = ay[j] = 0;
+    }
+};
+
 // One row in the backward pass (see raster_bwd_tile).
-template <typename T, int DT, int W, bool ABS>
+template <typename T, int DT, int W, bool ABS, int DM>
 inline void bwd_row(int base, int D_, int r, T lo, T hi, T dy, T cdy, T bdy, T mx, T ca, T cb, T cc, T op,
                     int32_t k, const T* qa, const T* qb, const T* lane_x, const T* lane_j, const T* col, T* tr,
-                    const T* tl, const int32_t* ls, const T* dC, T* behind, T* l_col, T* l_mx, T* l_my, T* l_a,
-                    T* l_b, T* l_c, T* l_o, T* l_ax, T* l_ay) {
+                    const T* tl, const int32_t* ls, const T* dC, T* behind, LaneSums<T, DM>& L) {
     const int D = DT > 0 ? DT : D_;
     const T alpha_min = (T)ALPHA_MIN, alpha_max = (T)0.999;
+    const T dy2 = dy * dy;
 #pragma omp simd
     for (int jj = 0; jj < W; ++jj) {
         const int j = base + jj;
-        const T dx = mx - lane_x[j];
         const T sigma = qa[j] + dy * qb[j] + cdy;
         const T ex = exp_vec(-sigma);
         const T vis = op * ex;
@@ -602,25 +623,63 @@ inline void bwd_row(int base, int D_, int r, T lo, T hi, T dy, T cdy, T bdy, T m
         T v_alpha = tl[j] * ra;
         for (int d = 0; d < D; ++d) {
             const T dc = dC[d * TILE_PIX + r + j];
-            l_col[d * TILE + j] += w * dc;
+            L.col[d * TILE + j] += w * dc;
             v_alpha += (col[d] * t_front - behind[d * TILE_PIX + r + j] * ra) * dc;
             behind[d * TILE_PIX + r + j] += col[d] * w;
         }
         tr[j] = m_ok > 0 ? t_front : tr[j];
         const T m_g = m_ok * (vis <= alpha_max ? (T)1 : (T)0);
-        const T v_sigma = -m_g * vis * v_alpha;
-        l_o[j] += m_g * ex * v_alpha;
-        l_a[j] += (T)0.5 * v_sigma * dx * dx;
-        l_b[j] += v_sigma * dx * dy;
-        l_c[j] += (T)0.5 * v_sigma * dy * dy;
-        const T gx = v_sigma * (ca * dx + bdy), gy = v_sigma * (cb * dx + cc * dy);
-        l_mx[j] += gx;
-        l_my[j] += gy;
+        const T u = m_g * ex * v_alpha;
+        L.u[j] += u;
         if (ABS) {
-            l_ax[j] += std::abs(gx);
-            l_ay[j] += std::abs(gy);
+            const T dx = mx - lane_x[j];
+            const T v_sigma = -m_g * vis * v_alpha;
+            L.a[j] += (T)0.5 * v_sigma * dx * dx;
+            L.b[j] += v_sigma * dx * dy;
+            L.c[j] += (T)0.5 * v_sigma * dy * dy;
+            const T gx = v_sigma * (ca * dx + bdy), gy = v_sigma * (cb * dx + cc * dy);
+            L.mx[j] += gx;
+            L.my[j] += gy;
+            L.ax[j] += std::abs(gx);
+            L.ay[j] += std::abs(gy);
+        } else {
+            L.u_dy[j] += u * dy;
+            L.u_dy2[j] += u * dy2;
         }
     }
+}
+
+// An entry's gradients in a tile from its lane sums: out[0..1] mean2d, [2..4] conic, [5] opacity,
+// [6..6+D) colour, then with absgrad |mean2d|. sigma = 0.5 a dx^2 + b dx dy + 0.5 c dy^2 with
+// dx = mx - x, dy = my - y, and d loss / d sigma = -op u.
+template <typename T, int DM>
+inline void bwd_entry_grads(const LaneSums<T, DM>& L, int D, bool absgrad, T mx, T ca, T cb, T cc, T op,
+                            const T* lane_x, T* out) {
+    out[5] = lane_sum(L.u);
+    for (int d = 0; d < D; ++d) out[6 + d] = lane_sum(L.col + d * TILE);
+    if (absgrad) {
+        out[0] = lane_sum(L.mx);
+        out[1] = lane_sum(L.my);
+        out[2] = lane_sum(L.a);
+        out[3] = lane_sum(L.b);
+        out[4] = lane_sum(L.c);
+        out[6 + D] = lane_sum(L.ax);
+        out[7 + D] = lane_sum(L.ay);
+        return;
+    }
+    alignas(64) T g_mx[TILE], g_my[TILE], g_a[TILE], g_b[TILE];
+    for (int j = 0; j < TILE; ++j) {
+        const T dx = mx - lane_x[j];
+        g_mx[j] = ca * dx * L.u[j] + cb * L.u_dy[j];
+        g_my[j] = cb * dx * L.u[j] + cc * L.u_dy[j];
+        g_a[j] = dx * dx * L.u[j];
+        g_b[j] = dx * L.u_dy[j];
+    }
+    out[0] = -op * lane_sum(g_mx);
+    out[1] = -op * lane_sum(g_my);
+    out[2] = (T)-0.5 * op * lane_sum(g_a);
+    out[3] = -op * lane_sum(g_b);
+    out[4] = (T)-0.5 * op * lane_sum(L.u_dy2);
 }
 
 // Forward, one tile: entries front to back; each row of an entry's footprint is processed as
@@ -631,11 +690,9 @@ void raster_fwd_tile(const RasterArgs<T>& a, int64_t tile, T* out_colors, T* out
     const int D = DT > 0 ? DT : a.D;
     const TileBox tb = tile_box(a.width, a.height, tile);
     const int tx0 = tb.tx0, ty0 = tb.ty0, tx1 = tb.tx1, ty1 = tb.ty1;
-    const int npix = (tx1 - tx0) * (ty1 - ty0);
-    alignas(64) T trans[TILE_PIX];
+    alignas(64) T trans[TILE_PIX];  // < 0 where the pixel has finished (or lies outside the image)
     alignas(64) T acc[(DT > 0 ? DT : MAX_CHANNELS) * TILE_PIX];
     alignas(64) int32_t last[TILE_PIX];
-    alignas(64) T done[TILE_PIX];  // 0 or 1 (float masks: bool temporaries stop gcc vectorising)
     alignas(64) T lane_x[TILE];
     alignas(64) T lane_j[TILE];
     for (int j = 0; j < TILE; ++j) {
@@ -643,14 +700,15 @@ void raster_fwd_tile(const RasterArgs<T>& a, int64_t tile, T* out_colors, T* out
         lane_j[j] = (T)j;
     }
     for (int p = 0; p < TILE_PIX; ++p) {
-        trans[p] = 1;
+        const bool inside = p / TILE < ty1 - ty0 && p % TILE < tx1 - tx0;
+        trans[p] = inside ? 1 : -1;
         last[p] = 0;
-        done[p] = 0;
     }
     for (int i = 0; i < D * TILE_PIX; ++i) acc[i] = 0;
     const int64_t start = a.tile_offsets[tile], end = a.tile_offsets[tile + 1];
-    int n_done = 0;
-    for (int64_t i = start; i < end && n_done < npix; ++i) {
+    for (int64_t i = start; i < end; ++i) {
+        // every 8 entries: stop when every pixel has finished (the entries after that would change nothing)
+        if (((i - start) & 7) == 0 && i > start && tile_finished(trans)) break;
         const int32_t e = a.tile_list[i];
         int bx0, bx1, by0, by1;
         const Splat<T>& sp = a.splats[e];
@@ -660,7 +718,6 @@ void raster_fwd_tile(const RasterArgs<T>& a, int64_t tile, T* out_colors, T* out
         for (int d = 0; d < D; ++d) col[d] = (DT > 0 && DT <= 4) ? sp.col[d] : a.colors[(int64_t)e * D + d];
         const int32_t k1 = (int32_t)(i - start + 1);
         const double limit = sp.limit;
-        alignas(64) T fin_lanes[TILE];  // per-lane count of pixels finished by this entry
         alignas(64) T qa[TILE], qb[TILE];  // sigma = qa + dy qb + 0.5 c dy^2 along a row
         int rows_y[TILE];
         T rows_lo[TILE], rows_hi[TILE];
@@ -679,37 +736,33 @@ void raster_fwd_tile(const RasterArgs<T>& a, int64_t tile, T* out_colors, T* out
             const T dx = mx - lane_x[j];
             qa[j] = (T)0.5 * ca * dx * dx;
             qb[j] = cb * dx;
-            fin_lanes[j] = 0;
         }
         for (int r = 0; r < nrows; ++r) {
             const int ry = rows_y[r];
             const T dy = my - ((T)(ty0 + ry) + (T)0.5);
             const T lo = rows_lo[r], hi = rows_hi[r];
             T* tr = trans + ry * TILE;
-            T* dn = done + ry * TILE;
             int32_t* ls = last + ry * TILE;
             T* ac = acc + ry * TILE;
             const T cdy = (T)0.5 * cc * dy * dy;
             // narrow spans run 8 lanes from an offset, wider ones the full 16
             if (hi - lo <= 8) {
                 const int base = std::min((int)lo, TILE - 8);
-                fwd_row<T, DT, 8>(base, D, lo, hi, dy, cdy, op, k1, qa, qb, lane_j, col, tr, dn, ls, ac, fin_lanes);
+                fwd_row<T, DT, 8>(base, D, lo, hi, dy, cdy, op, k1, qa, qb, lane_j, col, tr, ls, ac);
             } else {
-                fwd_row<T, DT, TILE>(0, D, lo, hi, dy, cdy, op, k1, qa, qb, lane_j, col, tr, dn, ls, ac, fin_lanes);
+                fwd_row<T, DT, TILE>(0, D, lo, hi, dy, cdy, op, k1, qa, qb, lane_j, col, tr, ls, ac);
             }
         }
-        T newly_done = 0;
-        for (int j = 0; j < TILE; ++j) newly_done += fin_lanes[j];
-        n_done += (int)newly_done;
     }
     const T* bg = a.backgrounds ? a.backgrounds + (int64_t)tb.c * D : nullptr;
     for (int py = ty0; py < ty1; ++py) {
         for (int px = tx0; px < tx1; ++px) {
             const int p = (py - ty0) * TILE + (px - tx0);
             const int64_t pix = ((int64_t)tb.c * a.height + py) * a.width + px;
-            for (int d = 0; d < D; ++d) out_colors[pix * D + d] = acc[d * TILE_PIX + p] + (bg ? trans[p] * bg[d] : (T)0);
-            out_alphas[pix] = 1 - trans[p];
-            out_trans[pix] = trans[p];
+            const T t_final = std::abs(trans[p]);  // finished pixels hold -T
+            for (int d = 0; d < D; ++d) out_colors[pix * D + d] = acc[d * TILE_PIX + p] + (bg ? t_final * bg[d] : (T)0);
+            out_alphas[pix] = 1 - t_final;
+            out_trans[pix] = t_final;
             out_last[pix] = last[p];
         }
     }
@@ -766,8 +819,7 @@ void raster_bwd_tile(const RasterArgs<T>& a, int64_t tile, const T* v_colors, co
         for (int j = 0; j < TILE; ++j) m = std::max(m, (int)last[ry * TILE + j]);
         row_max_last[ry] = m;
     }
-    alignas(64) T l_mx[TILE], l_my[TILE], l_a[TILE], l_b[TILE], l_c[TILE], l_o[TILE], l_ax[TILE], l_ay[TILE];
-    alignas(64) T l_col[DM * TILE];
+    LaneSums<T, DM> lanes;
     for (int64_t i = start + max_last - 1; i >= start; --i) {
         const int32_t e = a.tile_list[i];
         T* out = isect_grads + i * stride;
@@ -779,8 +831,6 @@ void raster_bwd_tile(const RasterArgs<T>& a, int64_t tile, const T* v_colors, co
         for (int d = 0; d < D; ++d) col[d] = (DT > 0 && DT <= 4) ? sp.col[d] : a.colors[(int64_t)e * D + d];
         const int32_t k = (int32_t)(i - start);
         const double limit = sp.limit;
-        for (int j = 0; j < TILE; ++j) l_mx[j] = l_my[j] = l_a[j] = l_b[j] = l_c[j] = l_o[j] = l_ax[j] = l_ay[j] = 0;
-        for (int j = 0; j < D * TILE; ++j) l_col[j] = 0;
         alignas(64) T qa[TILE], qb[TILE];
         int rows_y[TILE];
         T rows_lo[TILE], rows_hi[TILE];
@@ -794,7 +844,8 @@ void raster_bwd_tile(const RasterArgs<T>& a, int64_t tile, const T* v_colors, co
             rows_hi[nrows] = (T)(span1[r] - tx0);
             ++nrows;
         }
-        const bool any = nrows > 0;
+        if (nrows == 0) continue;  // its rows of isect_grads stay zero
+        lanes.clear(D, absgrad);
         for (int j = 0; j < TILE; ++j) {
             const T dx = mx - lane_x[j];
             qa[j] = (T)0.5 * ca * dx * dx;
@@ -812,8 +863,8 @@ void raster_bwd_tile(const RasterArgs<T>& a, int64_t tile, const T* v_colors, co
             const bool narrow = hi - lo <= 8;
             const int base = narrow ? std::min((int)lo, TILE - 8) : 0;
 #define EDGS_BWD_ROW(W, ABS)                                                                                    \
-    bwd_row<T, DT, W, ABS>(base, D, r, lo, hi, dy, cdy, bdy, mx, ca, cb, cc, op, k, qa, qb, lane_x, lane_j, col, tr, \
-                           tl, ls, dC, behind, l_col, l_mx, l_my, l_a, l_b, l_c, l_o, l_ax, l_ay)
+    bwd_row<T, DT, W, ABS, DM>(base, D, r, lo, hi, dy, cdy, bdy, mx, ca, cb, cc, op, k, qa, qb, lane_x, lane_j, col, \
+                               tr, tl, ls, dC, behind, lanes)
             if (narrow) {
                 if (absgrad) EDGS_BWD_ROW(8, true); else EDGS_BWD_ROW(8, false);
             } else {
@@ -821,18 +872,7 @@ void raster_bwd_tile(const RasterArgs<T>& a, int64_t tile, const T* v_colors, co
             }
 #undef EDGS_BWD_ROW
         }
-        if (!any) continue;
-        out[0] = lane_sum(l_mx);
-        out[1] = lane_sum(l_my);
-        out[2] = lane_sum(l_a);
-        out[3] = lane_sum(l_b);
-        out[4] = lane_sum(l_c);
-        out[5] = lane_sum(l_o);
-        for (int d = 0; d < D; ++d) out[6 + d] = lane_sum(l_col + d * TILE);
-        if (absgrad) {
-            out[6 + D] = lane_sum(l_ax);
-            out[7 + D] = lane_sum(l_ay);
-        }
+        bwd_entry_grads(lanes, D, absgrad, mx, ca, cb, cc, op, lane_x, out);
     }
 }
 
