@@ -8,6 +8,7 @@ the same run, D-SSIM forward+backward at 512x384, and a full training step
     OMP_WAIT_POLICY=PASSIVE .venv/bin/python bench/bench_rasterize.py [--repeats 7] [--quick] [--threads 1]
     OMP_WAIT_POLICY=PASSIVE .venv/bin/python bench/bench_rasterize.py --stages --threads 1
     OMP_WAIT_POLICY=PASSIVE .venv/bin/python bench/bench_rasterize.py --baseline REV [--quick]
+    OMP_WAIT_POLICY=PASSIVE .venv/bin/python bench/bench_rasterize.py --baseline REV --scene S --ply P [--data-factor F]
 
 --baseline REV builds the kernels (edgs/render/csrc) of git revision REV beside the current ones and
 times both in this process, alternating run by run, so that a speedup is a ratio measured side by side
@@ -17,6 +18,7 @@ kernels must have the same C interface (checked; the bench refuses otherwise).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import resource
@@ -103,41 +105,79 @@ def baseline_library(revision: str) -> str:
     return str(_build.build_library(folder))
 
 
-def ab_median_ms(fn, repeats: int, library: str) -> tuple[float, float]:
-    """(current, baseline) median wall ms of fn, alternating current / baseline kernels run by run."""
+def ab_median_ms(fn, repeats: int, library: str) -> tuple[float, float, float, float]:
+    """(current, baseline) median wall ms of fn, then (current, baseline) median process CPU ms (all
+    threads: what the shared machine's time-slicing does not inflate), alternating current / baseline
+    kernels run by run."""
     from edgs.render import cpu
 
     with cpu.use_library(library):
         fn()  # warm-up of the baseline
     fn()
-    current, baseline = [], []
+    wall: dict = {"current": [], "baseline": []}
+    cpu_ms: dict = {"current": [], "baseline": []}
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        current.append(time.perf_counter() - t0)
-        with cpu.use_library(library):
-            t0 = time.perf_counter()
-            fn()
-            baseline.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(current), 1e3 * statistics.median(baseline)
+        for side in ("current", "baseline"):
+            with cpu.use_library(library) if side == "baseline" else contextlib.nullcontext():
+                c0, t0 = time.process_time(), time.perf_counter()
+                fn()
+                wall[side].append(time.perf_counter() - t0)
+                cpu_ms[side].append(time.process_time() - c0)
+    med = {k: 1e3 * statistics.median(v) for k, v in wall.items()}
+    med_cpu = {k: 1e3 * statistics.median(v) for k, v in cpu_ms.items()}
+    return med["current"], med["baseline"], med_cpu["current"], med_cpu["baseline"]
 
 
-def run_ab(revision: str, repeats: int, quick: bool) -> None:
-    """The forward, forward+backward, D-SSIM and training-step cases, current vs `revision`."""
+def run_ab(revision: str, repeats: int, quick: bool, real: tuple | None = None) -> None:
+    """The forward, forward+backward, D-SSIM and training-step cases (or with `real` = (scene, ply, data factor)
+    only the real-scene case), current vs `revision`."""
     library = baseline_library(revision)
     print(f"baseline: kernels of {revision} ({library})")
-    print(f"| case | current ms | {revision} ms | speedup ({revision} / current) |")
-    print("|---|---|---|---|")
-    sizes = [(20_000, 256, 256), (100_000, 512, 384)] + ([] if quick else [(500_000, 1024, 768)])
-    cases = []
-    for n, w, h in sizes:
-        fwd, fwd_bwd = size_cases(n, w, h)
-        cases += [(f"forward {n} at {w}x{h}", fwd), (f"forward+backward {n} at {w}x{h}", fwd_bwd)]
-    cases += [("D-SSIM forward+backward 512x384x3", ssim_case()),
-              ("training step 100k at 512x384", train_step_case(100_000, 512, 384))]
+    print(f"| case | current ms | {revision} ms | speedup ({revision} / current) | current CPU ms | {revision} CPU ms |"
+          " CPU speedup |")
+    print("|---|---|---|---|---|---|---|")
+    if real:
+        scene, ply, factor = real
+        cases = [(f"{os.path.basename(scene)}, 4 views: render + loss + backward", real_scene_case(scene, ply, factor))]
+    else:
+        cases = []
+        for n, w, h in [(20_000, 256, 256), (100_000, 512, 384)] + ([] if quick else [(500_000, 1024, 768)]):
+            fwd, fwd_bwd = size_cases(n, w, h)
+            cases += [(f"forward {n} at {w}x{h}", fwd), (f"forward+backward {n} at {w}x{h}", fwd_bwd)]
+        cases += [("D-SSIM forward+backward 512x384x3", ssim_case()),
+                  ("training step 100k at 512x384", train_step_case(100_000, 512, 384))]
     for name, fn in cases:
-        now, base = ab_median_ms(fn, repeats, library)
-        print(f"| {name} | {now:.1f} | {base:.1f} | {base / now:.2f}x |", flush=True)
+        now, base, now_cpu, base_cpu = ab_median_ms(fn, repeats, library)
+        print(f"| {name} | {now:.1f} | {base:.1f} | {base / now:.2f}x | {now_cpu:.1f} | {base_cpu:.1f} | "
+              f"{base_cpu / now_cpu:.2f}x |", flush=True)
+
+
+def real_scene_case(scene: str, ply: str, data_factor: int | None, views: int = 4):
+    """Render + 0.8 L1 + 0.2 fused D-SSIM + backward on the first `views` training views of a real scene
+    from a saved state (a run's point_cloud.ply), SH degree 3: the kernels on what training sees."""
+    import tempfile
+
+    from edgs.train.config import TrainConfig
+    from edgs.train.losses import photometric_loss
+    from edgs.train.rendering import render as render_view
+    from edgs.train.trainer import Trainer
+
+    factor = {"data_factor": data_factor} if data_factor else {}
+    config = TrainConfig(scene=scene, steps=30_000, out=tempfile.mkdtemp(prefix="edgs-bench-real-"), **factor)
+    config.init.method, config.init.ply_path = "ply", ply
+    trainer = Trainer(config, progress=False, log=lambda *a, **k: None)
+    trainer.setup()
+    ids = trainer.scene.train_ids[:views]
+
+    def step():
+        for index, view in enumerate(ids):
+            image, _, _ = render_view(trainer.params, trainer.scene.cameras[view], 3, trainer.background)
+            loss, _ = photometric_loss(image, trainer.train_images[index], 0.2, True)
+            for p in trainer.params.values():
+                p.grad = None
+            loss.backward()
+
+    return step
 
 
 def size_cases(n, width, height, backend="cpu"):
@@ -260,13 +300,17 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, default=0, help="torch/kernel threads (0 = torch default)")
     ap.add_argument("--stages", action="store_true", help="only the per-stage CPU times at 100k, 512x384")
     ap.add_argument("--baseline", metavar="REV", help="time the kernels of git revision REV beside the current ones")
+    ap.add_argument("--scene", help="with --baseline and --ply: A/B on this real scene instead of the random ones")
+    ap.add_argument("--ply", help="the saved state for --scene (a run's point_cloud.ply)")
+    ap.add_argument("--data-factor", type=int, default=None)
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, "
           f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY')}, load avg {os.getloadavg()}")
     if args.baseline:
-        run_ab(args.baseline, args.repeats, args.quick)
+        real = (args.scene, args.ply, args.data_factor) if args.scene else None
+        run_ab(args.baseline, args.repeats, args.quick, real)
         return
     if args.stages:
         for name, ms in bench_stages(100_000, 512, 384, args.repeats).items():

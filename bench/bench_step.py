@@ -12,6 +12,9 @@ peak RSS.
     OMP_WAIT_POLICY=PASSIVE .venv/bin/python bench/bench_step.py --scene ../shared/scenes/fern \
         --data-factor 8 --ply runs/.../point_cloud.ply --strategy edgs --at 1999 --baseline 90432a3
 
+--threads N (with or without --baseline): the second worker runs this tree with N torch and kernel
+threads (torch.set_num_threads, EDGS_NUM_THREADS), for thread scaling in the same alternating way.
+
 --at STEP: the schedule step the timed steps pretend to be at (30k-step schedule: SH degree, learning
 rate, the EDGS per-step prune before 15k); 3DGS / MCMC refinement is off, as in bench/profile_step.py.
 """
@@ -38,10 +41,13 @@ def checkout(revision: str) -> Path:
     return folder
 
 
-def start_worker(tree: Path, args) -> subprocess.Popen:
+def start_worker(tree: Path, args, threads: int = 0) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(tree))
     cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", str(tree), "--scene", args.scene,
            "--ply", args.ply, "--strategy", args.strategy, "--at", str(args.at), "--warmup", str(args.warmup)]
+    if threads:
+        env["EDGS_NUM_THREADS"] = str(threads)
+        cmd += ["--threads", str(threads)]
     if args.data_factor:
         cmd += ["--data-factor", str(args.data_factor)]
     return subprocess.Popen(cmd, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
@@ -65,12 +71,14 @@ def worker_main(args) -> None:
 
     import torch
 
+    if args.threads:
+        torch.set_num_threads(args.threads)
     from edgs.train import config as config_module
     from edgs.train.config import TrainConfig
     from edgs.train.trainer import Trainer
 
-    config = TrainConfig(scene=args.scene, data_factor=args.data_factor, steps=30_000,
-                         out=tempfile.mkdtemp(prefix="edgs-bench-step-"))
+    factor = {"data_factor": args.data_factor} if args.data_factor else {}  # older revisions: no None
+    config = TrainConfig(scene=args.scene, steps=30_000, out=tempfile.mkdtemp(prefix="edgs-bench-step-"), **factor)
     config.init.method, config.init.ply_path = "ply", args.ply
     config.strategy.name = args.strategy
     if args.strategy == "edgs" and not hasattr(config_module, "STRATEGY_ALIASES"):
@@ -106,14 +114,16 @@ def main(argv=None):
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--repeats", type=int, default=15, help="timed steps per side")
     ap.add_argument("--baseline", metavar="REV", help="git revision to time beside this tree")
+    ap.add_argument("--threads", type=int, default=0, help="instead: this tree with N threads beside this tree")
     ap.add_argument("--worker", metavar="TREE", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.worker:
         return worker_main(args)
-    trees = {"current": REPO}
-    if args.baseline:
-        trees[args.baseline] = checkout(args.baseline)
-    workers = {name: start_worker(tree, args) for name, tree in trees.items()}
+    workers = {"current": start_worker(REPO, args)}
+    if args.threads:
+        workers[f"{args.threads} thread(s)"] = start_worker(REPO, args, args.threads)
+    elif args.baseline:
+        workers[args.baseline] = start_worker(checkout(args.baseline), args)
     for worker in workers.values():
         ask_ready(worker)
     results: dict = {name: [] for name in workers}

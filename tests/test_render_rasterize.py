@@ -308,6 +308,19 @@ def test_deterministic_bit_identical_float32():
         assert torch.equal(a[0], c[0]) and all(torch.equal(a[3][k], c[3][k]) for k in PARAMS)
 
 
+def test_backward_without_absgrad_matches_per_pixel_sums():
+    """The plain backward forms the conic and mean gradients from per-lane sums of u, u dy, u dy^2; the
+    absgrad backward sums the per-pixel gradients: the same values (float64), and bit-identical on repeat."""
+    scene = make_scene(1500, 96, 80, seed=15, spread=0.8)
+    plain, per_pixel = run(scene, 96, 80, "cpu"), run(scene, 96, 80, "cpu", absgrad=True)
+    assert_same(plain, per_pixel, 0.0, 1e-11)
+    assert rel_err(plain[2]["means2d"].grad, per_pixel[2]["means2d"].grad) <= 1e-11
+    scene32 = {k: v.float() for k, v in scene.items()}
+    a, b = run(scene32, 96, 80, "cpu"), run(scene32, 96, 80, "cpu")
+    assert all(torch.equal(a[3][k], b[3][k]) for k in PARAMS)
+    assert torch.equal(a[2]["means2d"].grad, b[2]["means2d"].grad)
+
+
 def test_radii_match_gsplat_torch_projection_for_opaque_gaussians():
     """With opacity 1 the opacity-aware extent sqrt(2 ln 255) ~ 3.329 is gsplat's 3.33 sigma."""
     from gsplat.cuda import _torch_impl
