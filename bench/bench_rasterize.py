@@ -99,7 +99,11 @@ def baseline_library(revision: str) -> str:
             raise SystemExit(f"--baseline {revision}: cannot read edgs/render/csrc/{name} there "
                              f"({proc.stderr.decode().strip()})")
         (folder / name).write_bytes(proc.stdout)
-    if _build.abi_signature(folder) != _build.abi_signature():
+    from edgs.render import cpu
+
+    theirs, ours = set(_build.abi_signature(folder).splitlines()), set(_build.abi_signature().splitlines())
+    only_ours = {line for line in ours - theirs if not any(f"edgs_{k}_" in line for k in cpu.OPTIONAL_KERNELS)}
+    if not theirs <= ours or only_ours:  # the optional kernels may be missing there: the bindings fall back
         raise SystemExit(f"--baseline {revision}: its kernels' C interface differs from the current one, so the "
                          "current bindings cannot drive them; build that revision in its own checkout instead")
     return str(_build.build_library(folder))

@@ -321,6 +321,35 @@ def test_backward_without_absgrad_matches_per_pixel_sums():
     assert torch.equal(a[2]["means2d"].grad, b[2]["means2d"].grad)
 
 
+def split_sh_run(scene, degree, split, monkeypatch=None):
+    """Render with sh0 = band 0 and shN = bands 1.. apart (sh_rest) or concatenated; outputs and gradients."""
+    leaves = {k: scene[k].clone().requires_grad_(True) for k in ("means", "quats", "scales", "opacities")}
+    sh0 = scene["colors"][:, :1].clone().requires_grad_(True)
+    sh_n = scene["colors"][:, 1:].clone().requires_grad_(True)
+    k = (degree + 1) ** 2
+    colors, extra = (sh0, {"sh_rest": sh_n}) if split else (torch.cat([sh0, sh_n[:, : k - 1]], 1), {})
+    c, a, _ = rasterize(*leaves.values(), colors, scene["viewmats"], scene["Ks"], 64, 48, sh_degree=degree,
+                        backend="cpu", **extra)
+    (0.3 * c.sum() + (c**2).sum() + a.sum()).backward()
+    return [c, a, *(v.grad for v in leaves.values()), sh0.grad,
+            sh_n.grad if sh_n.grad is not None else torch.zeros_like(sh_n)]
+
+
+@pytest.mark.parametrize("degree", [0, 1, 3])
+def test_sh_bands_apart_equal_the_concatenation_bit_for_bit(degree, monkeypatch):
+    """sh_rest (the trainer's shN read in place) gives the concatenation's render and gradients exactly, also
+    through the fallback used with kernels that lack the split entry point (an earlier revision's library)."""
+    from edgs.render import cpu
+
+    scene = {k: v.float() for k, v in make_scene(800, 64, 48, seed=3).items()}
+    together = split_sh_run(scene, degree, split=False)
+    apart = split_sh_run(scene, degree, split=True)
+    assert all(torch.equal(x, y) for x, y in zip(together, apart))
+    assert float(together[0].detach().abs().max()) > 0.1  # the scene is not empty
+    monkeypatch.setattr(cpu, "has_kernel", lambda name, dtype: False)
+    assert all(torch.equal(x, y) for x, y in zip(together, split_sh_run(scene, degree, split=True)))
+
+
 def test_radii_match_gsplat_torch_projection_for_opaque_gaussians():
     """With opacity 1 the opacity-aware extent sqrt(2 ln 255) ~ 3.329 is gsplat's 3.33 sigma."""
     from gsplat.cuda import _torch_impl

@@ -28,6 +28,7 @@ _P = ctypes.c_void_p
 _I = ctypes.c_int
 _L = ctypes.c_int64
 _fns: dict = {}
+OPTIONAL_KERNELS = ("project_split_fwd", "project_split_bwd")  # newer than some revisions benchmarked against
 
 
 def available() -> bool:
@@ -54,6 +55,8 @@ def bind(lib: ctypes.CDLL) -> dict:
         signatures = {
             "project_fwd": (proj_common + [_P] * 6, None),
             "project_bwd": (proj_common + [_P] * 11, None),
+            "project_split_fwd": (proj_common + [_P] * 6 + [_P, _I], None),
+            "project_split_bwd": (proj_common + [_P] * 11 + [_P, _I, _P], None),
             "bin_count": ([_L, _L, _P, _P, _P, _P, _P, _P, _I, _I, _I, _I, _P, _P, _P], _L),
             "bin_fill": ([_L, _L, _P, _P, _P, _P, _P, _I, _I, _I, _I, _P, _P, _P, _P, _P], None),
             "raster_fwd": ([_I, _I, _I, _I] + [_P] * 8 + [_I] + [_P] * 4, None),
@@ -62,6 +65,8 @@ def bind(lib: ctypes.CDLL) -> dict:
             "ssim_bwd": ([_I, _I, _I, _P, _P, _P, real, _P, _P, _I], None),
         }
         for name, (argtypes, restype) in signatures.items():
+            if name in OPTIONAL_KERNELS and not hasattr(lib, f"edgs_{name}_{suffix}"):
+                continue  # an earlier revision's library (A/B benchmarks): callers fall back
             f = lib[f"edgs_{name}_{suffix}"]
             f.argtypes, f.restype = argtypes, restype
             fns[(name, suffix)] = f
@@ -82,6 +87,11 @@ def use_library(path):
     finally:
         _fns.clear()
         _fns.update(saved)
+
+
+def has_kernel(name: str, dtype: torch.dtype) -> bool:
+    """Does the loaded kernel library have `name` (see OPTIONAL_KERNELS)?"""
+    return _lib() is not None and (name, "f64" if dtype == torch.float64 else "f32") in _fns
 
 
 def kernel(name: str, dtype: torch.dtype):
@@ -114,14 +124,18 @@ def _c(t: torch.Tensor, dtype) -> torch.Tensor:
 # projection + SH
 # ------------------------------------------------------------------------------------------
 class _Project(torch.autograd.Function):
+    """sh: every SH band [N,K,3] or [C,N,K,3]; or with sh_rest [N,K_rest,3] the DC band sh [N,1,3] and the
+    rest apart (gsplat's sh0 / shN parameters: no concatenation, gradients straight into both)."""
+
     @staticmethod
-    def forward(ctx, means, quats, scales, opacities, sh, viewmats, Ks, settings):
+    def forward(ctx, means, quats, scales, opacities, sh, sh_rest, viewmats, Ks, settings):
         width, height, eps2d, near, far, radius_clip, antialiased, sh_degree = settings
         dtype = means.dtype
         N, C = means.shape[0], viewmats.shape[0]
         means_c, quats_c, scales_c, opac_c = (_c(t, dtype) for t in (means, quats, scales, opacities))
         view_c, Ks_c = _c(viewmats, dtype), _c(Ks, dtype)
         sh_c = _c(sh, dtype) if sh is not None else None
+        rest_c = _c(sh_rest, dtype) if sh_rest is not None else None
         K = sh.shape[-2] if sh is not None else 0
         cam_stride = N * K * 3 if (sh is not None and sh.dim() == 4) else 0
         radii = torch.zeros(C, N, 2, dtype=torch.int32)
@@ -133,15 +147,17 @@ class _Project(torch.autograd.Function):
         args = (N, C, ptr(means_c), ptr(quats_c), ptr(scales_c), ptr(opac_c), ptr(sh_c), K,
                 sh_degree if sh is not None else 0, cam_stride, ptr(view_c), ptr(Ks_c), width, height, eps2d, near,
                 far, radius_clip, int(antialiased), n_threads())
-        if N > 0:
-            kernel("project_fwd", dtype)(*args, ptr(radii), ptr(means2d), ptr(depths), ptr(conics), ptr(opac_eff),
-                                         ptr(colors))
+        outputs = (ptr(radii), ptr(means2d), ptr(depths), ptr(conics), ptr(opac_eff), ptr(colors))
+        if N > 0 and rest_c is not None:
+            kernel("project_split_fwd", dtype)(*args, *outputs, ptr(rest_c), rest_c.shape[1])
+        elif N > 0:
+            kernel("project_fwd", dtype)(*args, *outputs)
         else:
             means2d.zero_(), depths.zero_(), conics.zero_(), opac_eff.zero_()
-        saved = [means_c, quats_c, scales_c, opac_c, view_c, Ks_c, radii] + ([sh_c] if sh_c is not None else [])
-        ctx.save_for_backward(*saved)
+        saved = [means_c, quats_c, scales_c, opac_c, view_c, Ks_c, radii]
+        ctx.save_for_backward(*saved, *[t for t in (sh_c, rest_c) if t is not None])
         ctx.args = args
-        ctx.has_sh = sh is not None
+        ctx.has_sh, ctx.has_rest = sh is not None, rest_c is not None
         ctx.mark_non_differentiable(radii)
         if colors is None:
             colors = torch.zeros(C, N, 0, dtype=dtype)
@@ -152,6 +168,7 @@ class _Project(torch.autograd.Function):
         saved = ctx.saved_tensors
         means_c, quats_c, scales_c, opac_c, view_c, Ks_c, radii = saved[:7]
         sh_c = saved[7] if ctx.has_sh else None
+        rest_c = saved[8] if ctx.has_rest else None
         dtype = means_c.dtype
         N = means_c.shape[0]
         C = view_c.shape[0]
@@ -169,21 +186,27 @@ class _Project(torch.autograd.Function):
         g_scales = torch.zeros(N, 3, dtype=dtype)
         g_opac = torch.zeros(N, dtype=dtype)
         g_sh = torch.zeros_like(sh_c) if sh_c is not None else None
-        if N > 0:
-            kernel("project_bwd", dtype)(*ctx.args, ptr(radii), ptr(v_means2d), ptr(v_depths), ptr(v_conics),
-                                         ptr(v_opac), ptr(v_colors), ptr(g_means), ptr(g_quats), ptr(g_scales),
-                                         ptr(g_opac), ptr(g_sh))
-        return g_means, g_quats, g_scales, g_opac, g_sh, None, None, None
+        g_rest = torch.zeros_like(rest_c) if rest_c is not None else None
+        grads = (ptr(radii), ptr(v_means2d), ptr(v_depths), ptr(v_conics), ptr(v_opac), ptr(v_colors), ptr(g_means),
+                 ptr(g_quats), ptr(g_scales), ptr(g_opac), ptr(g_sh))
+        if N > 0 and rest_c is not None:
+            kernel("project_split_bwd", dtype)(*ctx.args, *grads, ptr(rest_c), rest_c.shape[1], ptr(g_rest))
+        elif N > 0:
+            kernel("project_bwd", dtype)(*ctx.args, *grads)
+        return g_means, g_quats, g_scales, g_opac, g_sh, g_rest, None, None, None
 
 
 def project(means, quats, scales, opacities, sh, viewmats, Ks, width, height, eps2d, near_plane, far_plane,
-            radius_clip, antialiased, sh_degree):
-    """Fused projection (+ SH colours when sh is given). Shapes as in reference.project_reference;
-    returns (radii, means2d, depths, conics, opacities, colors or None)."""
+            radius_clip, antialiased, sh_degree, sh_rest=None):
+    """Fused projection (+ SH colours when sh is given). Shapes as in reference.project_reference; sh_rest:
+    SH bands 1.. [N,K_rest,3] apart from sh = band 0 [N,1,3] (concatenated here when the loaded kernels
+    predate the split entry point). Returns (radii, means2d, depths, conics, opacities, colors or None)."""
+    if sh_rest is not None and not has_kernel("project_split_fwd", means.dtype):
+        sh, sh_rest = torch.cat([sh, sh_rest], dim=1), None
     settings = (int(width), int(height), float(eps2d), float(near_plane), float(far_plane), float(radius_clip),
                 bool(antialiased), int(sh_degree) if sh_degree is not None else 0)
     radii, means2d, depths, conics, opac, colors = _Project.apply(
-        means, quats, scales, opacities, sh, viewmats, Ks, settings)
+        means, quats, scales, opacities, sh, sh_rest, viewmats, Ks, settings)
     return radii, means2d, depths, conics, opac, (colors if sh is not None else None)
 
 

@@ -41,6 +41,7 @@ def rasterize(
     backend: Literal["auto", "cpu", "gsplat", "reference"] = "auto",
     absgrad: bool = False,
     tile_size: int = TILE_SIZE,
+    sh_rest: Tensor | None = None,
 ) -> tuple[Tensor, Tensor, dict]:
     """Render N Gaussians into C cameras.
 
@@ -56,6 +57,8 @@ def rasterize(
         rasterize_mode: "antialiased" multiplies opacities by sqrt(det(S) / det(S + eps2d I)).
         backend: "cpu" (compiled CPU kernels), "gsplat" (CUDA), "reference" (slow torch), "auto".
         absgrad: also fill info["means2d"].absgrad (cpu/gsplat backends).
+        sh_rest: SH bands 1.. [N,K-1,3] kept apart from colors = band 0 [N,1,3] (gsplat's sh0 / shN): the
+            same render as colors=torch.cat([colors, sh_rest], 1); the cpu backend reads both in place.
 
     Returns:
         render_colors [C,H,W,X], render_alphas [C,H,W,1], info (gsplat's fields: radii [C,N,2]
@@ -68,6 +71,12 @@ def rasterize(
     if rasterize_mode not in ("classic", "antialiased"):
         raise EdgsError(f"rasterize: unknown rasterize_mode {rasterize_mode!r}")
     backend = _choose_backend(backend, means)
+    if sh_rest is not None:
+        if sh_degree is None or colors.dim() != 3 or colors.shape[1] != 1 or sh_rest.dim() != 3:
+            raise EdgsError(f"rasterize: sh_rest needs sh_degree, colors [N,1,3] and sh_rest [N,K-1,3], got "
+                            f"colors {tuple(colors.shape)}, sh_rest {tuple(sh_rest.shape)}")
+        if backend != "cpu":
+            colors, sh_rest = torch.cat([colors, sh_rest], dim=1), None
     if backend == "gsplat":
         import gsplat
 
@@ -77,7 +86,11 @@ def rasterize(
             sh_degree=sh_degree, packed=packed, tile_size=tile_size, backgrounds=backgrounds,
             render_mode=render_mode, absgrad=absgrad, rasterize_mode=rasterize_mode,
         )
-    _check_shapes(means, quats, scales, opacities, colors, viewmats, Ks, sh_degree, width, height, backgrounds)
+    all_bands = colors if sh_rest is None else torch.empty(  # the concatenation's shape (no memory), for the checks
+        colors.shape[0], 1 + sh_rest.shape[1], 3, device="meta")
+    _check_shapes(means, quats, scales, opacities, all_bands, viewmats, Ks, sh_degree, width, height, backgrounds)
+    if sh_rest is not None and tuple(sh_rest.shape[::2]) != (means.shape[0], 3):
+        raise EdgsError(f"rasterize: sh_rest must be [N,K-1,3] with N={means.shape[0]}, got {tuple(sh_rest.shape)}")
     if tile_size != TILE_SIZE:
         raise EdgsError(f"rasterize: backend {backend!r} supports tile_size={TILE_SIZE} only")
     width, height = int(width), int(height)
@@ -92,7 +105,7 @@ def rasterize(
     if backend == "cpu":
         radii, means2d, depths, conics, opac, sh_colors = impl.project(
             means, quats, scales, opacities, colors if sh_degree is not None else None, viewmats, Ks,
-            width, height, eps2d, near_plane, far_plane, radius_clip, antialiased, sh_degree,
+            width, height, eps2d, near_plane, far_plane, radius_clip, antialiased, sh_degree, sh_rest=sh_rest,
         )
     else:
         radii, means2d, depths, conics, opac = impl.project_reference(

@@ -53,8 +53,11 @@ def render(params: Mapping[str, torch.Tensor], camera: Camera, sh_degree: int, b
     device = params["means"].device
     viewmats, Ks = camera_tensors([camera], device)
     k = num_sh_bases(sh_degree)
-    colors = torch.cat([params["sh0"], params["shN"][:, : k - 1]], dim=1)
+    on_cpu = not params["means"].is_cuda
+    # on the CPU the kernels read sh0 and shN in place (bands past the degree are not read; their gradient is 0)
+    colors = params["sh0"] if on_cpu else torch.cat([params["sh0"], params["shN"][:, : k - 1]], dim=1)
     rgb, alpha, info = rasterize(
+        sh_rest=params["shN"] if on_cpu else None,
         means=params["means"],
         quats=params["quats"],
         scales=torch.exp(params["scales"]),
@@ -68,7 +71,7 @@ def render(params: Mapping[str, torch.Tensor], camera: Camera, sh_degree: int, b
         backgrounds=background.reshape(1, 3).to(device),
         render_mode="RGB",
         packed=False,
-        backend="auto" if params["means"].is_cuda else "cpu",  # "cpu" falls back to the reference kernels
+        backend="cpu" if on_cpu else "auto",  # "cpu" falls back to the reference kernels
         absgrad=absgrad,
     )
     return rgb[0], alpha[0], info

@@ -45,11 +45,19 @@ inline double exp_vec(double x) { return std::exp(x); }
 // ------------------------------------------------------------------------------------------
 // projection + SH
 // ------------------------------------------------------------------------------------------
+// SH bands 1.. kept apart from band 0 (gsplat's sh0 / shN parameters, no concatenation): coef [N, K, 3]
+// and its gradient grad (same shape); coef == nullptr when the array `sh` holds every band.
+template <typename T> struct ShRest {
+    const T* coef = nullptr;
+    int K = 0;
+    T* grad = nullptr;
+};
+
 template <typename T>
 void project_fwd(int N, int C, const T* means, const T* quats, const T* scales, const T* opacities, const T* sh,
                  int K, int sh_degree, int64_t sh_cam_stride, const T* viewmats, const T* Ks, int width, int height,
                  T eps2d, T near_plane, T far_plane, T radius_clip, int antialiased, int nthreads, int32_t* radii,
-                 T* means2d, T* depths, T* conics, T* opac_eff, T* colors) {
+                 T* means2d, T* depths, T* conics, T* opac_eff, T* colors, const ShRest<T>& rest = ShRest<T>()) {
     std::vector<Camera<T>> cams(C);
     for (int c = 0; c < C; ++c) cams[c].load(viewmats + 16 * c, Ks + 9 * c, width, height);
     const int nb = (sh_degree + 1) * (sh_degree + 1);
@@ -83,9 +91,10 @@ void project_fwd(int N, int C, const T* means, const T* quats, const T* scales, 
                 T b[16];
                 sh_bases(sh_degree, d[0] / n, d[1] / n, d[2] / n, b);
                 const T* coef = sh + c * sh_cam_stride + g * (int64_t)K * 3;
+                const T* rest_coef = rest.coef ? rest.coef + g * (int64_t)rest.K * 3 : nullptr;
                 for (int ch = 0; ch < 3; ++ch) {
                     T s = 0;
-                    for (int k = 0; k < nb; ++k) s += b[k] * coef[3 * k + ch];
+                    for (int k = 0; k < nb; ++k) s += b[k] * (rest_coef && k > 0 ? rest_coef[3 * (k - 1) + ch] : coef[3 * k + ch]);
                     colors[3 * e + ch] = std::max(s + (T)0.5, (T)0);
                 }
             }
@@ -98,7 +107,8 @@ void project_bwd(int N, int C, const T* means, const T* quats, const T* scales, 
                  int K, int sh_degree, int64_t sh_cam_stride, const T* viewmats, const T* Ks, int width, int height,
                  T eps2d, T near_plane, T far_plane, T radius_clip, int antialiased, int nthreads,
                  const int32_t* radii, const T* v_means2d, const T* v_depths, const T* v_conics, const T* v_opac_eff,
-                 const T* v_colors, T* g_means, T* g_quats, T* g_scales, T* g_opacities, T* g_sh) {
+                 const T* v_colors, T* g_means, T* g_quats, T* g_scales, T* g_opacities, T* g_sh,
+                 const ShRest<T>& rest = ShRest<T>()) {
     std::vector<Camera<T>> cams(C);
     for (int c = 0; c < C; ++c) cams[c].load(viewmats + 16 * c, Ks + 9 * c, width, height);
     const int nb = (sh_degree + 1) * (sh_degree + 1);
@@ -122,20 +132,24 @@ void project_bwd(int N, int C, const T* means, const T* quats, const T* scales, 
                 T u[3] = {d[0] / n, d[1] / n, d[2] / n};
                 T b[16];
                 sh_bases(sh_degree, u[0], u[1], u[2], b);
-                const T* coef = sh + c * sh_cam_stride + g * (int64_t)K * 3;
-                T* gcoef = g_sh + c * sh_cam_stride + g * (int64_t)K * 3;
+                const T* coef0 = sh + c * sh_cam_stride + g * (int64_t)K * 3;
+                T* gcoef0 = g_sh + c * sh_cam_stride + g * (int64_t)K * 3;
+                const T* rest_coef = rest.coef ? rest.coef + g * (int64_t)rest.K * 3 : nullptr;
+                T* rest_grad = rest.coef ? rest.grad + g * (int64_t)rest.K * 3 : nullptr;
+                auto coef_of = [&](int k) { return rest_coef && k > 0 ? rest_coef + 3 * (k - 1) : coef0 + 3 * k; };
+                auto grad_of = [&](int k) { return rest_grad && k > 0 ? rest_grad + 3 * (k - 1) : gcoef0 + 3 * k; };
                 T vraw[3];
                 for (int ch = 0; ch < 3; ++ch) {
                     T s = 0;
-                    for (int k = 0; k < nb; ++k) s += b[k] * coef[3 * k + ch];
+                    for (int k = 0; k < nb; ++k) s += b[k] * coef_of(k)[ch];
                     vraw[ch] = (s + (T)0.5 >= 0) ? v_colors[3 * e + ch] : (T)0;
                 }
                 T vb[16];
                 for (int k = 0; k < nb; ++k) {
                     vb[k] = 0;
                     for (int ch = 0; ch < 3; ++ch) {
-                        gcoef[3 * k + ch] += b[k] * vraw[ch];
-                        vb[k] += coef[3 * k + ch] * vraw[ch];
+                        grad_of(k)[ch] += b[k] * vraw[ch];
+                        vb[k] += coef_of(k)[ch] * vraw[ch];
                     }
                 }
                 T vu[3] = {0, 0, 0};
@@ -968,6 +982,29 @@ void raster_bwd(const RasterArgs<T>& args, int nthreads, int64_t n_isect, const 
                              width, height, eps2d, near_plane, far_plane, radius_clip, antialiased, nthreads,       \
                              radii, v_means2d, v_depths, v_conics, v_opac_eff, v_colors, g_means, g_quats,          \
                              g_scales, g_opacities, g_sh);                                                          \
+    }                                                                                                                \
+    extern "C" void edgs_project_split_fwd_##SUF(                                                                   \
+        int N, int C, const T* means, const T* quats, const T* scales, const T* opacities, const T* sh, int K,      \
+        int sh_degree, int64_t sh_cam_stride, const T* viewmats, const T* Ks, int width, int height, T eps2d,       \
+        T near_plane, T far_plane, T radius_clip, int antialiased, int nthreads, int32_t* radii, T* means2d,        \
+        T* depths, T* conics, T* opac_eff, T* colors, const T* sh_rest, int K_rest) {                               \
+        edgs::ShRest<T> rest{sh_rest, K_rest, nullptr};                                                             \
+        edgs::project_fwd<T>(N, C, means, quats, scales, opacities, sh, K, sh_degree, sh_cam_stride, viewmats, Ks, \
+                             width, height, eps2d, near_plane, far_plane, radius_clip, antialiased, nthreads,       \
+                             radii, means2d, depths, conics, opac_eff, colors, rest);                               \
+    }                                                                                                                \
+    extern "C" void edgs_project_split_bwd_##SUF(                                                                   \
+        int N, int C, const T* means, const T* quats, const T* scales, const T* opacities, const T* sh, int K,      \
+        int sh_degree, int64_t sh_cam_stride, const T* viewmats, const T* Ks, int width, int height, T eps2d,       \
+        T near_plane, T far_plane, T radius_clip, int antialiased, int nthreads, const int32_t* radii,              \
+        const T* v_means2d, const T* v_depths, const T* v_conics, const T* v_opac_eff, const T* v_colors,           \
+        T* g_means, T* g_quats, T* g_scales, T* g_opacities, T* g_sh, const T* sh_rest, int K_rest,               \
+        T* g_sh_rest) {                                                                                             \
+        edgs::ShRest<T> rest{sh_rest, K_rest, g_sh_rest};                                                           \
+        edgs::project_bwd<T>(N, C, means, quats, scales, opacities, sh, K, sh_degree, sh_cam_stride, viewmats, Ks, \
+                             width, height, eps2d, near_plane, far_plane, radius_clip, antialiased, nthreads,       \
+                             radii, v_means2d, v_depths, v_conics, v_opac_eff, v_colors, g_means, g_quats,          \
+                             g_scales, g_opacities, g_sh, rest);                                                    \
     }                                                                                                                \
     extern "C" int64_t edgs_bin_count_##SUF(int64_t M, int64_t n_dense, const int32_t* camera_ids,                  \
                                             const T* means2d, const int32_t* radii, const T* conics,                \
