@@ -45,11 +45,19 @@ inline double exp_vec(double x) { return std::exp(x); }
 // ------------------------------------------------------------------------------------------
 // projection + SH
 // ------------------------------------------------------------------------------------------
+// SH bands 1.. kept apart from band 0 (gsplat's sh0 / shN parameters, no concatenation): coef [N, K, 3]
+// and its gradient grad (same shape); coef == nullptr when the array `sh` holds every band.
+template <typename T> struct ShRest {
+    const T* coef = nullptr;
+    int K = 0;
+    T* grad = nullptr;
+};
+
 template <typename T>
 void project_fwd(int N, int C, const T* means, const T* quats, const T* scales, const T* opacities, const T* sh,
                  int K, int sh_degree, int64_t sh_cam_stride, const T* viewmats, const T* Ks, int width, int height,
                  T eps2d, T near_plane, T far_plane, T radius_clip, int antialiased, int nthreads, int32_t* radii,
-                 T* means2d, T* depths, T* conics, T* opac_eff, T* colors) {
+                 T* means2d, T* depths, T* conics, T* opac_eff, T* colors, const ShRest<T>& rest = ShRest<T>()) {
     std::vector<Camera<T>> cams(C);
     for (int c = 0; c < C; ++c) cams[c].load(viewmats + 16 * c, Ks + 9 * c, width, height);
     const int nb = (sh_degree + 1) * (sh_degree + 1);
@@ -83,9 +91,10 @@ void project_fwd(int N, int C, const T* means, const T* quats, const T* scales, 
                 T b[16];
                 sh_bases(sh_degree, d[0] / n, d[1] / n, d[2] / n, b);
                 const T* coef = sh + c * sh_cam_stride + g * (int64_t)K * 3;
+                const T* rest_coef = rest.coef ? rest.coef + g * (int64_t)rest.K * 3 : nullptr;
                 for (int ch = 0; ch < 3; ++ch) {
                     T s = 0;
-                    for (int k = 0; k < nb; ++k) s += b[k] * coef[3 * k + ch];
+                    for (int k = 0; k < nb; ++k) s += b[k] * (rest_coef && k > 0 ? rest_coef[3 * (k - 1) + ch] : coef[3 * k + ch]);
                     colors[3 * e + ch] = std::max(s + (T)0.5, (T)0);
                 }
             }
@@ -98,7 +107,8 @@ void project_bwd(int N, int C, const T* means, const T* quats, const T* scales, 
                  int K, int sh_degree, int64_t sh_cam_stride, const T* viewmats, const T* Ks, int width, int height,
                  T eps2d, T near_plane, T far_plane, T radius_clip, int antialiased, int nthreads,
                  const int32_t* radii, const T* v_means2d, const T* v_depths, const T* v_conics, const T* v_opac_eff,
-                 const T* v_colors, T* g_means, T* g_quats, T* g_scales, T* g_opacities, T* g_sh) {
+                 const T* v_colors, T* g_means, T* g_quats, T* g_scales, T* g_opacities, T* g_sh,
+                 const ShRest<T>& rest = ShRest<T>()) {
     std::vector<Camera<T>> cams(C);
     for (int c = 0; c < C; ++c) cams[c].load(viewmats + 16 * c, Ks + 9 * c, width, height);
     const int nb = (sh_degree + 1) * (sh_degree + 1);
@@ -122,20 +132,24 @@ void project_bwd(int N, int C, const T* means, const T* quats, const T* scales, 
                 T u[3] = {d[0] / n, d[1] / n, d[2] / n};
                 T b[16];
                 sh_bases(sh_degree, u[0], u[1], u[2], b);
-                const T* coef = sh + c * sh_cam_stride + g * (int64_t)K * 3;
-                T* gcoef = g_sh + c * sh_cam_stride + g * (int64_t)K * 3;
+                const T* coef0 = sh + c * sh_cam_stride + g * (int64_t)K * 3;
+                T* gcoef0 = g_sh + c * sh_cam_stride + g * (int64_t)K * 3;
+                const T* rest_coef = rest.coef ? rest.coef + g * (int64_t)rest.K * 3 : nullptr;
+                T* rest_grad = rest.coef ? rest.grad + g * (int64_t)rest.K * 3 : nullptr;
+                auto coef_of = [&](int k) { return rest_coef && k > 0 ? rest_coef + 3 * (k - 1) : coef0 + 3 * k; };
+                auto grad_of = [&](int k) { return rest_grad && k > 0 ? rest_grad + 3 * (k - 1) : gcoef0 + 3 * k; };
                 T vraw[3];
                 for (int ch = 0; ch < 3; ++ch) {
                     T s = 0;
-                    for (int k = 0; k < nb; ++k) s += b[k] * coef[3 * k + ch];
+                    for (int k = 0; k < nb; ++k) s += b[k] * coef_of(k)[ch];
                     vraw[ch] = (s + (T)0.5 >= 0) ? v_colors[3 * e + ch] : (T)0;
                 }
                 T vb[16];
                 for (int k = 0; k < nb; ++k) {
                     vb[k] = 0;
                     for (int ch = 0; ch < 3; ++ch) {
-                        gcoef[3 * k + ch] += b[k] * vraw[ch];
-                        vb[k] += coef[3 * k + ch] * vraw[ch];
+                        grad_of(k)[ch] += b[k] * vraw[ch];
+                        vb[k] += coef_of(k)[ch] * vraw[ch];
                     }
                 }
                 T vu[3] = {0, 0, 0};
@@ -427,6 +441,8 @@ void bin_fill(int64_t M, int64_t n_dense, const int32_t* camera_ids, const T* me
 // ------------------------------------------------------------------------------------------
 // compositing
 // ------------------------------------------------------------------------------------------
+template <typename T> struct Splat;
+
 template <typename T> struct RasterArgs {
     int C, D, width, height;
     const int64_t* tile_offsets;
@@ -437,18 +453,54 @@ template <typename T> struct RasterArgs {
     const T* opacities;
     const int32_t* radii;
     const T* backgrounds;  // [C, D] or null
+    const Splat<T>* splats = nullptr;  // per-entry records (make_splats), set by raster_fwd / raster_bwd
 };
 
-// Pixel range of entry e inside the tile [tx0, tx1) x [ty0, ty1) (superset of where alpha >= 1/255).
+// One entry (camera, Gaussian) as the compositing loops read it, packed in one record (64 bytes
+// for float) so that each (entry, tile) pair touches one cache line instead of one per input array;
+// limit = sigma_limit(op) is computed once per entry instead of once per tile.
+template <typename T> struct Splat {
+    T mx, my, ca, cb, cc, op;
+    double limit;
+    int32_t px0, px1, py0, py1;  // pixel box of the radii (+1 pixel), before clipping to a tile
+    T col[4];                    // the first min(D, 4) channels
+};
+
+// Records of the entries that tile_list refers to (index = entry); the others stay unset.
 template <typename T>
-inline bool pixel_box(const RasterArgs<T>& a, int32_t e, int tx0, int tx1, int ty0, int ty1, int& bx0, int& bx1,
-                      int& by0, int& by1) {
-    T mx = a.means2d[2 * e], my = a.means2d[2 * e + 1];
-    int rx = a.radii[2 * e], ry = a.radii[2 * e + 1];
-    bx0 = std::max(tx0, (int)std::floor(mx - rx) - 1);
-    bx1 = std::min(tx1, (int)std::floor(mx + rx) + 1);
-    by0 = std::max(ty0, (int)std::floor(my - ry) - 1);
-    by1 = std::min(ty1, (int)std::floor(my + ry) + 1);
+std::vector<Splat<T>> make_splats(const RasterArgs<T>& a, int64_t n_isect, int nthreads) {
+    int64_t n_entries = 0;
+    for (int64_t i = 0; i < n_isect; ++i) n_entries = std::max(n_entries, (int64_t)a.tile_list[i] + 1);
+    std::vector<Splat<T>> splats(n_entries);
+    const int nc = std::min(a.D, 4);
+#pragma omp parallel for schedule(static) num_threads(nthreads)
+    for (int64_t e = 0; e < n_entries; ++e) {
+        if (a.radii[2 * e] <= 0 && a.radii[2 * e + 1] <= 0) continue;
+        Splat<T>& s = splats[e];
+        s.mx = a.means2d[2 * e];
+        s.my = a.means2d[2 * e + 1];
+        s.ca = a.conics[3 * e];
+        s.cb = a.conics[3 * e + 1];
+        s.cc = a.conics[3 * e + 2];
+        s.op = a.opacities[e];
+        s.limit = sigma_limit(s.op);
+        const int rx = a.radii[2 * e], ry = a.radii[2 * e + 1];
+        s.px0 = (int)std::floor(s.mx - rx) - 1;
+        s.px1 = (int)std::floor(s.mx + rx) + 1;
+        s.py0 = (int)std::floor(s.my - ry) - 1;
+        s.py1 = (int)std::floor(s.my + ry) + 1;
+        for (int d = 0; d < nc; ++d) s.col[d] = a.colors[e * a.D + d];
+    }
+    return splats;
+}
+
+// Pixel range of the entry inside the tile [tx0, tx1) x [ty0, ty1) (superset of where alpha >= 1/255).
+template <typename T>
+inline bool splat_box(const Splat<T>& s, int tx0, int tx1, int ty0, int ty1, int& bx0, int& bx1, int& by0, int& by1) {
+    bx0 = std::max(tx0, s.px0);
+    bx1 = std::min(tx1, s.px1);
+    by0 = std::max(ty0, s.py0);
+    by1 = std::min(ty1, s.py1);
     return bx1 > bx0 && by1 > by0;
 }
 
@@ -513,10 +565,17 @@ template <typename T> inline T lane_sum(const T* v) {
     return (q[0] + q[2]) + (q[1] + q[3]);
 }
 
+// Has every pixel of the tile finished (transmittance stored negative)?
+template <typename T> inline bool tile_finished(const T* trans) {
+    T open = 0;
+    for (int p = 0; p < TILE_PIX; ++p) open += trans[p] > 0 ? (T)1 : (T)0;
+    return open == 0;
+}
+
 // One row of an entry's footprint in the forward pass: W lanes from lane `base`, masked to [lo, hi).
 template <typename T, int DT, int W>
 inline void fwd_row(int base, int D_, T lo, T hi, T dy, T cdy, T op, int32_t k1, const T* qa, const T* qb,
-                    const T* lane_j, const T* col, T* tr, T* dn, int32_t* ls, T* ac, T* fin_lanes) {
+                    const T* lane_j, const T* col, T* tr, int32_t* ls, T* ac) {
     const int D = DT > 0 ? DT : D_;
     const T alpha_min = (T)ALPHA_MIN, alpha_max = (T)0.999, t_min = (T)1e-4;
 #pragma omp simd
@@ -525,33 +584,47 @@ inline void fwd_row(int base, int D_, T lo, T hi, T dy, T cdy, T op, int32_t k1,
         const T sigma = qa[j] + dy * qb[j] + cdy;
         const T vis = op * exp_vec(-sigma);
         const T alpha = vis < alpha_max ? vis : alpha_max;
-        const T m_ok = (lane_j[j] >= lo ? (T)1 : (T)0) * (lane_j[j] < hi ? (T)1 : (T)0) * ((T)1 - dn[j]) *
+        const T t = tr[j];  // < 0: the pixel has finished, -t is its final transmittance
+        const T m_ok = (lane_j[j] >= lo ? (T)1 : (T)0) * (lane_j[j] < hi ? (T)1 : (T)0) * (t > 0 ? (T)1 : (T)0) *
                        (sigma >= 0 ? (T)1 : (T)0) * (alpha >= alpha_min ? (T)1 : (T)0);
-        const T t = tr[j];
         const T next = t * (1 - alpha);
         const T m_fin = m_ok * (next <= t_min ? (T)1 : (T)0);
         const T m_use = m_ok - m_fin;
         const T w = m_use * alpha * t;
         for (int d = 0; d < D; ++d) ac[d * TILE_PIX + j] += w * col[d];
-        tr[j] = m_use > 0 ? next : t;
+        tr[j] = m_use > 0 ? next : (m_fin > 0 ? -t : t);
         ls[j] = m_use > 0 ? k1 : ls[j];
-        dn[j] += m_fin;
-        fin_lanes[j] += m_fin;
     }
 }
 
+// Per-lane gradient sums of one entry over its rows in a tile (lane = pixel column of the tile).
+// u = d loss / d opacity at a pixel; d loss / d sigma = -op u there, and sigma is a quadratic in
+// (dx, dy) with dx fixed per lane and dy per row, so the conic and mean gradients follow from the
+// per-lane sums of u, u dy and u dy^2 (bwd_entry_grads). With absgrad the per-pixel |d loss / d mean|
+// is needed, and those lanes sum the per-pixel gradients instead.
+template <typename T, int DM> struct LaneSums {
+    alignas(64) T col[DM * TILE];
+    alignas(64) T u[TILE], u_dy[TILE], u_dy2[TILE];
+    alignas(64) T mx[TILE], my[TILE], a[TILE], b[TILE], c[TILE], ax[TILE], ay[TILE];  // absgrad only
+    void clear(int D, bool absgrad) {
+        for (int j = 0; j < D * TILE; ++j) col[j] = 0;
+        for (int j = 0; j < TILE; ++j) u[j] = u_dy[j] = u_dy2[j] = 0;
+        if (absgrad)
+            for (int j = 0; j < TILE; ++j) mx[j] = my[j] = a[j] = b[j] = c[j] = ax[j] = ay[j] = 0;
+    }
+};
+
 // One row in the backward pass (see raster_bwd_tile).
-template <typename T, int DT, int W, bool ABS>
+template <typename T, int DT, int W, bool ABS, int DM>
 inline void bwd_row(int base, int D_, int r, T lo, T hi, T dy, T cdy, T bdy, T mx, T ca, T cb, T cc, T op,
                     int32_t k, const T* qa, const T* qb, const T* lane_x, const T* lane_j, const T* col, T* tr,
-                    const T* tl, const int32_t* ls, const T* dC, T* behind, T* l_col, T* l_mx, T* l_my, T* l_a,
-                    T* l_b, T* l_c, T* l_o, T* l_ax, T* l_ay) {
+                    const T* tl, const int32_t* ls, const T* dC, T* behind, LaneSums<T, DM>& L) {
     const int D = DT > 0 ? DT : D_;
     const T alpha_min = (T)ALPHA_MIN, alpha_max = (T)0.999;
+    const T dy2 = dy * dy;
 #pragma omp simd
     for (int jj = 0; jj < W; ++jj) {
         const int j = base + jj;
-        const T dx = mx - lane_x[j];
         const T sigma = qa[j] + dy * qb[j] + cdy;
         const T ex = exp_vec(-sigma);
         const T vis = op * ex;
@@ -564,25 +637,63 @@ inline void bwd_row(int base, int D_, int r, T lo, T hi, T dy, T cdy, T bdy, T m
         T v_alpha = tl[j] * ra;
         for (int d = 0; d < D; ++d) {
             const T dc = dC[d * TILE_PIX + r + j];
-            l_col[d * TILE + j] += w * dc;
+            L.col[d * TILE + j] += w * dc;
             v_alpha += (col[d] * t_front - behind[d * TILE_PIX + r + j] * ra) * dc;
             behind[d * TILE_PIX + r + j] += col[d] * w;
         }
         tr[j] = m_ok > 0 ? t_front : tr[j];
         const T m_g = m_ok * (vis <= alpha_max ? (T)1 : (T)0);
-        const T v_sigma = -m_g * vis * v_alpha;
-        l_o[j] += m_g * ex * v_alpha;
-        l_a[j] += (T)0.5 * v_sigma * dx * dx;
-        l_b[j] += v_sigma * dx * dy;
-        l_c[j] += (T)0.5 * v_sigma * dy * dy;
-        const T gx = v_sigma * (ca * dx + bdy), gy = v_sigma * (cb * dx + cc * dy);
-        l_mx[j] += gx;
-        l_my[j] += gy;
+        const T u = m_g * ex * v_alpha;
+        L.u[j] += u;
         if (ABS) {
-            l_ax[j] += std::abs(gx);
-            l_ay[j] += std::abs(gy);
+            const T dx = mx - lane_x[j];
+            const T v_sigma = -m_g * vis * v_alpha;
+            L.a[j] += (T)0.5 * v_sigma * dx * dx;
+            L.b[j] += v_sigma * dx * dy;
+            L.c[j] += (T)0.5 * v_sigma * dy * dy;
+            const T gx = v_sigma * (ca * dx + bdy), gy = v_sigma * (cb * dx + cc * dy);
+            L.mx[j] += gx;
+            L.my[j] += gy;
+            L.ax[j] += std::abs(gx);
+            L.ay[j] += std::abs(gy);
+        } else {
+            L.u_dy[j] += u * dy;
+            L.u_dy2[j] += u * dy2;
         }
     }
+}
+
+// An entry's gradients in a tile from its lane sums: out[0..1] mean2d, [2..4] conic, [5] opacity,
+// [6..6+D) colour, then with absgrad |mean2d|. sigma = 0.5 a dx^2 + b dx dy + 0.5 c dy^2 with
+// dx = mx - x, dy = my - y, and d loss / d sigma = -op u.
+template <typename T, int DM>
+inline void bwd_entry_grads(const LaneSums<T, DM>& L, int D, bool absgrad, T mx, T ca, T cb, T cc, T op,
+                            const T* lane_x, T* out) {
+    out[5] = lane_sum(L.u);
+    for (int d = 0; d < D; ++d) out[6 + d] = lane_sum(L.col + d * TILE);
+    if (absgrad) {
+        out[0] = lane_sum(L.mx);
+        out[1] = lane_sum(L.my);
+        out[2] = lane_sum(L.a);
+        out[3] = lane_sum(L.b);
+        out[4] = lane_sum(L.c);
+        out[6 + D] = lane_sum(L.ax);
+        out[7 + D] = lane_sum(L.ay);
+        return;
+    }
+    alignas(64) T g_mx[TILE], g_my[TILE], g_a[TILE], g_b[TILE];
+    for (int j = 0; j < TILE; ++j) {
+        const T dx = mx - lane_x[j];
+        g_mx[j] = ca * dx * L.u[j] + cb * L.u_dy[j];
+        g_my[j] = cb * dx * L.u[j] + cc * L.u_dy[j];
+        g_a[j] = dx * dx * L.u[j];
+        g_b[j] = dx * L.u_dy[j];
+    }
+    out[0] = -op * lane_sum(g_mx);
+    out[1] = -op * lane_sum(g_my);
+    out[2] = (T)-0.5 * op * lane_sum(g_a);
+    out[3] = -op * lane_sum(g_b);
+    out[4] = (T)-0.5 * op * lane_sum(L.u_dy2);
 }
 
 // Forward, one tile: entries front to back; each row of an entry's footprint is processed as
@@ -593,11 +704,9 @@ void raster_fwd_tile(const RasterArgs<T>& a, int64_t tile, T* out_colors, T* out
     const int D = DT > 0 ? DT : a.D;
     const TileBox tb = tile_box(a.width, a.height, tile);
     const int tx0 = tb.tx0, ty0 = tb.ty0, tx1 = tb.tx1, ty1 = tb.ty1;
-    const int npix = (tx1 - tx0) * (ty1 - ty0);
-    alignas(64) T trans[TILE_PIX];
+    alignas(64) T trans[TILE_PIX];  // < 0 where the pixel has finished (or lies outside the image)
     alignas(64) T acc[(DT > 0 ? DT : MAX_CHANNELS) * TILE_PIX];
     alignas(64) int32_t last[TILE_PIX];
-    alignas(64) T done[TILE_PIX];  // 0 or 1 (float masks: bool temporaries stop gcc vectorising)
     alignas(64) T lane_x[TILE];
     alignas(64) T lane_j[TILE];
     for (int j = 0; j < TILE; ++j) {
@@ -605,25 +714,24 @@ void raster_fwd_tile(const RasterArgs<T>& a, int64_t tile, T* out_colors, T* out
         lane_j[j] = (T)j;
     }
     for (int p = 0; p < TILE_PIX; ++p) {
-        trans[p] = 1;
+        const bool inside = p / TILE < ty1 - ty0 && p % TILE < tx1 - tx0;
+        trans[p] = inside ? 1 : -1;
         last[p] = 0;
-        done[p] = 0;
     }
     for (int i = 0; i < D * TILE_PIX; ++i) acc[i] = 0;
     const int64_t start = a.tile_offsets[tile], end = a.tile_offsets[tile + 1];
-    int n_done = 0;
-    for (int64_t i = start; i < end && n_done < npix; ++i) {
+    for (int64_t i = start; i < end; ++i) {
+        // every 8 entries: stop when every pixel has finished (the entries after that would change nothing)
+        if (((i - start) & 7) == 0 && i > start && tile_finished(trans)) break;
         const int32_t e = a.tile_list[i];
         int bx0, bx1, by0, by1;
-        if (!pixel_box(a, e, tx0, tx1, ty0, ty1, bx0, bx1, by0, by1)) continue;
-        const T mx = a.means2d[2 * e], my = a.means2d[2 * e + 1];
-        const T ca = a.conics[3 * e], cb = a.conics[3 * e + 1], cc = a.conics[3 * e + 2];
-        const T op = a.opacities[e];
+        const Splat<T>& sp = a.splats[e];
+        if (!splat_box(sp, tx0, tx1, ty0, ty1, bx0, bx1, by0, by1)) continue;
+        const T mx = sp.mx, my = sp.my, ca = sp.ca, cb = sp.cb, cc = sp.cc, op = sp.op;
         T col[DT > 0 ? DT : MAX_CHANNELS];
-        for (int d = 0; d < D; ++d) col[d] = a.colors[(int64_t)e * D + d];
+        for (int d = 0; d < D; ++d) col[d] = (DT > 0 && DT <= 4) ? sp.col[d] : a.colors[(int64_t)e * D + d];
         const int32_t k1 = (int32_t)(i - start + 1);
-        const double limit = sigma_limit(op);
-        alignas(64) T fin_lanes[TILE];  // per-lane count of pixels finished by this entry
+        const double limit = sp.limit;
         alignas(64) T qa[TILE], qb[TILE];  // sigma = qa + dy qb + 0.5 c dy^2 along a row
         int rows_y[TILE];
         T rows_lo[TILE], rows_hi[TILE];
@@ -642,37 +750,33 @@ void raster_fwd_tile(const RasterArgs<T>& a, int64_t tile, T* out_colors, T* out
             const T dx = mx - lane_x[j];
             qa[j] = (T)0.5 * ca * dx * dx;
             qb[j] = cb * dx;
-            fin_lanes[j] = 0;
         }
         for (int r = 0; r < nrows; ++r) {
             const int ry = rows_y[r];
             const T dy = my - ((T)(ty0 + ry) + (T)0.5);
             const T lo = rows_lo[r], hi = rows_hi[r];
             T* tr = trans + ry * TILE;
-            T* dn = done + ry * TILE;
             int32_t* ls = last + ry * TILE;
             T* ac = acc + ry * TILE;
             const T cdy = (T)0.5 * cc * dy * dy;
             // narrow spans run 8 lanes from an offset, wider ones the full 16
             if (hi - lo <= 8) {
                 const int base = std::min((int)lo, TILE - 8);
-                fwd_row<T, DT, 8>(base, D, lo, hi, dy, cdy, op, k1, qa, qb, lane_j, col, tr, dn, ls, ac, fin_lanes);
+                fwd_row<T, DT, 8>(base, D, lo, hi, dy, cdy, op, k1, qa, qb, lane_j, col, tr, ls, ac);
             } else {
-                fwd_row<T, DT, TILE>(0, D, lo, hi, dy, cdy, op, k1, qa, qb, lane_j, col, tr, dn, ls, ac, fin_lanes);
+                fwd_row<T, DT, TILE>(0, D, lo, hi, dy, cdy, op, k1, qa, qb, lane_j, col, tr, ls, ac);
             }
         }
-        T newly_done = 0;
-        for (int j = 0; j < TILE; ++j) newly_done += fin_lanes[j];
-        n_done += (int)newly_done;
     }
     const T* bg = a.backgrounds ? a.backgrounds + (int64_t)tb.c * D : nullptr;
     for (int py = ty0; py < ty1; ++py) {
         for (int px = tx0; px < tx1; ++px) {
             const int p = (py - ty0) * TILE + (px - tx0);
             const int64_t pix = ((int64_t)tb.c * a.height + py) * a.width + px;
-            for (int d = 0; d < D; ++d) out_colors[pix * D + d] = acc[d * TILE_PIX + p] + (bg ? trans[p] * bg[d] : (T)0);
-            out_alphas[pix] = 1 - trans[p];
-            out_trans[pix] = trans[p];
+            const T t_final = std::abs(trans[p]);  // finished pixels hold -T
+            for (int d = 0; d < D; ++d) out_colors[pix * D + d] = acc[d * TILE_PIX + p] + (bg ? t_final * bg[d] : (T)0);
+            out_alphas[pix] = 1 - t_final;
+            out_trans[pix] = t_final;
             out_last[pix] = last[p];
         }
     }
@@ -729,22 +833,18 @@ void raster_bwd_tile(const RasterArgs<T>& a, int64_t tile, const T* v_colors, co
         for (int j = 0; j < TILE; ++j) m = std::max(m, (int)last[ry * TILE + j]);
         row_max_last[ry] = m;
     }
-    alignas(64) T l_mx[TILE], l_my[TILE], l_a[TILE], l_b[TILE], l_c[TILE], l_o[TILE], l_ax[TILE], l_ay[TILE];
-    alignas(64) T l_col[DM * TILE];
+    LaneSums<T, DM> lanes;
     for (int64_t i = start + max_last - 1; i >= start; --i) {
         const int32_t e = a.tile_list[i];
         T* out = isect_grads + i * stride;
         int bx0, bx1, by0, by1;
-        if (!pixel_box(a, e, tx0, tx1, ty0, ty1, bx0, bx1, by0, by1)) continue;
-        const T mx = a.means2d[2 * e], my = a.means2d[2 * e + 1];
-        const T ca = a.conics[3 * e], cb = a.conics[3 * e + 1], cc = a.conics[3 * e + 2];
-        const T op = a.opacities[e];
+        const Splat<T>& sp = a.splats[e];
+        if (!splat_box(sp, tx0, tx1, ty0, ty1, bx0, bx1, by0, by1)) continue;
+        const T mx = sp.mx, my = sp.my, ca = sp.ca, cb = sp.cb, cc = sp.cc, op = sp.op;
         T col[DM];
-        for (int d = 0; d < D; ++d) col[d] = a.colors[(int64_t)e * D + d];
+        for (int d = 0; d < D; ++d) col[d] = (DT > 0 && DT <= 4) ? sp.col[d] : a.colors[(int64_t)e * D + d];
         const int32_t k = (int32_t)(i - start);
-        const double limit = sigma_limit(op);
-        for (int j = 0; j < TILE; ++j) l_mx[j] = l_my[j] = l_a[j] = l_b[j] = l_c[j] = l_o[j] = l_ax[j] = l_ay[j] = 0;
-        for (int j = 0; j < D * TILE; ++j) l_col[j] = 0;
+        const double limit = sp.limit;
         alignas(64) T qa[TILE], qb[TILE];
         int rows_y[TILE];
         T rows_lo[TILE], rows_hi[TILE];
@@ -758,7 +858,8 @@ void raster_bwd_tile(const RasterArgs<T>& a, int64_t tile, const T* v_colors, co
             rows_hi[nrows] = (T)(span1[r] - tx0);
             ++nrows;
         }
-        const bool any = nrows > 0;
+        if (nrows == 0) continue;  // its rows of isect_grads stay zero
+        lanes.clear(D, absgrad);
         for (int j = 0; j < TILE; ++j) {
             const T dx = mx - lane_x[j];
             qa[j] = (T)0.5 * ca * dx * dx;
@@ -776,8 +877,8 @@ void raster_bwd_tile(const RasterArgs<T>& a, int64_t tile, const T* v_colors, co
             const bool narrow = hi - lo <= 8;
             const int base = narrow ? std::min((int)lo, TILE - 8) : 0;
 #define EDGS_BWD_ROW(W, ABS)                                                                                    \
-    bwd_row<T, DT, W, ABS>(base, D, r, lo, hi, dy, cdy, bdy, mx, ca, cb, cc, op, k, qa, qb, lane_x, lane_j, col, tr, \
-                           tl, ls, dC, behind, l_col, l_mx, l_my, l_a, l_b, l_c, l_o, l_ax, l_ay)
+    bwd_row<T, DT, W, ABS, DM>(base, D, r, lo, hi, dy, cdy, bdy, mx, ca, cb, cc, op, k, qa, qb, lane_x, lane_j, col, \
+                               tr, tl, ls, dC, behind, lanes)
             if (narrow) {
                 if (absgrad) EDGS_BWD_ROW(8, true); else EDGS_BWD_ROW(8, false);
             } else {
@@ -785,18 +886,7 @@ void raster_bwd_tile(const RasterArgs<T>& a, int64_t tile, const T* v_colors, co
             }
 #undef EDGS_BWD_ROW
         }
-        if (!any) continue;
-        out[0] = lane_sum(l_mx);
-        out[1] = lane_sum(l_my);
-        out[2] = lane_sum(l_a);
-        out[3] = lane_sum(l_b);
-        out[4] = lane_sum(l_c);
-        out[5] = lane_sum(l_o);
-        for (int d = 0; d < D; ++d) out[6 + d] = lane_sum(l_col + d * TILE);
-        if (absgrad) {
-            out[6 + D] = lane_sum(l_ax);
-            out[7 + D] = lane_sum(l_ay);
-        }
+        bwd_entry_grads(lanes, D, absgrad, mx, ca, cb, cc, op, lane_x, out);
     }
 }
 
@@ -818,7 +908,11 @@ void raster_bwd_all(const RasterArgs<T>& a, int nthreads, const T* v_colors, con
 }
 
 template <typename T>
-void raster_fwd(const RasterArgs<T>& a, int nthreads, T* out_colors, T* out_alphas, T* out_trans, int32_t* out_last) {
+void raster_fwd(const RasterArgs<T>& args, int nthreads, T* out_colors, T* out_alphas, T* out_trans, int32_t* out_last) {
+    RasterArgs<T> a = args;
+    const int64_t n_tiles = (int64_t)a.C * ((a.width + TILE - 1) / TILE) * ((a.height + TILE - 1) / TILE);
+    const std::vector<Splat<T>> splats = make_splats(a, a.tile_offsets[n_tiles], nthreads);
+    a.splats = splats.data();
     switch (a.D) {
         case 1: raster_fwd_all<T, 1>(a, nthreads, out_colors, out_alphas, out_trans, out_last); break;
         case 3: raster_fwd_all<T, 3>(a, nthreads, out_colors, out_alphas, out_trans, out_last); break;
@@ -829,9 +923,12 @@ void raster_fwd(const RasterArgs<T>& a, int nthreads, T* out_colors, T* out_alph
 
 // Backward: per-intersection gradients (no atomics), then a sequential, ordered sum per entry.
 template <typename T>
-void raster_bwd(const RasterArgs<T>& a, int nthreads, int64_t n_isect, const T* v_colors, const T* v_alphas,
+void raster_bwd(const RasterArgs<T>& args, int nthreads, int64_t n_isect, const T* v_colors, const T* v_alphas,
                 const T* trans_final, const int32_t* lasts, int absgrad, T* isect_grads, T* v_means2d, T* v_conics,
                 T* v_opacities, T* v_feats, T* v_abs) {
+    RasterArgs<T> a = args;
+    const std::vector<Splat<T>> splats = make_splats(a, n_isect, nthreads);
+    a.splats = splats.data();
     const int D = a.D;
     const int stride = 6 + D + (absgrad ? 2 : 0);
     // entries never reached by a pixel keep zero rows
@@ -885,6 +982,29 @@ void raster_bwd(const RasterArgs<T>& a, int nthreads, int64_t n_isect, const T* 
                              width, height, eps2d, near_plane, far_plane, radius_clip, antialiased, nthreads,       \
                              radii, v_means2d, v_depths, v_conics, v_opac_eff, v_colors, g_means, g_quats,          \
                              g_scales, g_opacities, g_sh);                                                          \
+    }                                                                                                                \
+    extern "C" void edgs_project_split_fwd_##SUF(                                                                   \
+        int N, int C, const T* means, const T* quats, const T* scales, const T* opacities, const T* sh, int K,      \
+        int sh_degree, int64_t sh_cam_stride, const T* viewmats, const T* Ks, int width, int height, T eps2d,       \
+        T near_plane, T far_plane, T radius_clip, int antialiased, int nthreads, int32_t* radii, T* means2d,        \
+        T* depths, T* conics, T* opac_eff, T* colors, const T* sh_rest, int K_rest) {                               \
+        edgs::ShRest<T> rest{sh_rest, K_rest, nullptr};                                                             \
+        edgs::project_fwd<T>(N, C, means, quats, scales, opacities, sh, K, sh_degree, sh_cam_stride, viewmats, Ks, \
+                             width, height, eps2d, near_plane, far_plane, radius_clip, antialiased, nthreads,       \
+                             radii, means2d, depths, conics, opac_eff, colors, rest);                               \
+    }                                                                                                                \
+    extern "C" void edgs_project_split_bwd_##SUF(                                                                   \
+        int N, int C, const T* means, const T* quats, const T* scales, const T* opacities, const T* sh, int K,      \
+        int sh_degree, int64_t sh_cam_stride, const T* viewmats, const T* Ks, int width, int height, T eps2d,       \
+        T near_plane, T far_plane, T radius_clip, int antialiased, int nthreads, const int32_t* radii,              \
+        const T* v_means2d, const T* v_depths, const T* v_conics, const T* v_opac_eff, const T* v_colors,           \
+        T* g_means, T* g_quats, T* g_scales, T* g_opacities, T* g_sh, const T* sh_rest, int K_rest,               \
+        T* g_sh_rest) {                                                                                             \
+        edgs::ShRest<T> rest{sh_rest, K_rest, g_sh_rest};                                                           \
+        edgs::project_bwd<T>(N, C, means, quats, scales, opacities, sh, K, sh_degree, sh_cam_stride, viewmats, Ks, \
+                             width, height, eps2d, near_plane, far_plane, radius_clip, antialiased, nthreads,       \
+                             radii, v_means2d, v_depths, v_conics, v_opac_eff, v_colors, g_means, g_quats,          \
+                             g_scales, g_opacities, g_sh, rest);                                                    \
     }                                                                                                                \
     extern "C" int64_t edgs_bin_count_##SUF(int64_t M, int64_t n_dense, const int32_t* camera_ids,                  \
                                             const T* means2d, const int32_t* radii, const T* conics,                \
