@@ -67,7 +67,7 @@ def test_moved_matches_are_rejected_and_true_ones_kept(generated, moved_matches)
     scene, world = generated
     ref, nbs, matches, moved = moved_matches
     cam = scene.cameras[ref]
-    config = InitConfig()  # the defaults: 16 check views, tolerance 0.1, fraction 0.5
+    config = InitConfig(consistency_views=16)  # tolerance 0.1, fraction 0.5, 45 degrees
     tri = triangulate_reference(cam, [scene.cameras[j] for j in nbs], matches, config.tau_corr)
     passes = passing_matches(tri, config, config.reprojection_threshold_px(cam.width, cam.height), None)
     off = np.abs(world.distance(tri["points"].reshape(-1, 3))).reshape(passes.shape) > 0.01 * scene.extent
@@ -78,7 +78,7 @@ def test_moved_matches_are_rejected_and_true_ones_kept(generated, moved_matches)
     assert not (kept & ~passes).any()
     assert kept[floating].mean() < 0.3  # (0.16; the rest land on a similar colour: smooth regions)
     # without the angle limit, views from the far side (occluded, other faces) reject true points
-    wide = consistent_passes(scene, ref, nbs, tri, passes, InitConfig(consistency_max_angle=180.0))
+    wide = consistent_passes(scene, ref, nbs, tri, passes, InitConfig(consistency_views=16, consistency_max_angle=180.0))
     assert wide[true].mean() < kept[true].mean() - 0.2  # (0.46)
     assert kept[true].mean() > 0.75  # (0.83: occlusion and shading differences cost some true ones)
 
@@ -87,7 +87,7 @@ def test_process_reference_samples_fewer_floating_points(generated, moved_matche
     scene, world = generated
     ref, nbs, matches, _ = moved_matches
     share = {}
-    for views in (0, InitConfig().consistency_views):
+    for views in (0, 16):
         config = InitConfig(samples_per_reference=3000, consistency_views=views, fill_holes=0.0)
         part = process_reference(scene, ref, nbs, matches, config, np.random.default_rng(0), StageTimer())
         share[views] = float((np.abs(world.distance(part.points)) > 0.01 * scene.extent).mean())

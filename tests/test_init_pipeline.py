@@ -93,7 +93,7 @@ def test_gaussian_parameters(generated, init_result):
     cap = InitConfig().scale_k * z / (0.5 * (cam.fx + cam.fy))
     sigma = torch.exp(g.log_scales[:3000, 0]).numpy()
     assert np.all(sigma <= cap * (1 + 1e-4))
-    assert np.isclose(sigma, cap, rtol=1e-4).mean() > 0.02  # the pixel rule binds for some (2.9 %: the union is dense)
+    assert np.isclose(sigma, cap, rtol=1e-4).mean() > 0.05
 
 
 @pytest.fixture(scope="module")

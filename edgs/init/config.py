@@ -131,7 +131,7 @@ class InitConfig:
     sampling: str = "uniform"
     samples_per_reference: int = 20_000
     use_alpha_mask: bool = True
-    consistency_views: int = 16
+    consistency_views: int = 0
     consistency_tolerance: float = 0.1
     consistency_fraction: float = 0.5
     consistency_max_angle: float = 45.0
