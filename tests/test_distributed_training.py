@@ -1,7 +1,8 @@
 """Data-parallel training under `torchrun --nproc_per_node 2` on the CPU (gloo): after 50 steps the parameters
-equal those of one process with the whole batch and the same seed (EDGS schedule; 3DGS with densification
-inside the 50 steps), the ranks stay identical (checked every step), rank 0 alone writes, and the time budget,
-resume and every exchange of edgs.train.distributed work across ranks."""
+equal those of one process with the whole batch and the same seed, bit for bit (EDGS schedule; 3DGS with
+densification inside the 50 steps; MCMC with its regularisers, relocation, growth and noise inside them), the
+ranks stay identical (checked every step), rank 0 alone writes, and the time budget, resume and every
+exchange of edgs.train.distributed work across ranks."""
 from __future__ import annotations
 
 import json
@@ -20,6 +21,10 @@ COMMON = ["--init", "sfm", "--steps", str(STEPS), "--batch-size", "2", "--checkp
 # 3DGS refines every 10 steps from step 10: densification (and pruning) happens inside the 50 steps
 REFINE_3DGS = {"scale_schedule": False, "strategy": {"name": "3dgs", "default": {
     "refine_start_iter": 10, "refine_every": 10, "reset_every": 30}}}
+# MCMC relocates and grows every 10 steps from step 10 (and its regularisers and noise act every step)
+REFINE_MCMC = {"scale_schedule": False, "strategy": {"name": "mcmc", "mcmc": {
+    "refine_start_iter": 10, "refine_every": 10}}}
+STRATEGY_CONFIGS = {"3dgs": REFINE_3DGS, "mcmc": REFINE_MCMC}
 TIMEOUT = 300  # seconds: a hung rank fails the test instead of the suite
 
 pytestmark = pytest.mark.slow
@@ -60,28 +65,32 @@ def _metrics(run: Path) -> dict:
     return json.loads((run / "metrics.json").read_text())
 
 
-@pytest.mark.parametrize("strategy", ["edgs", "3dgs"])
+@pytest.mark.parametrize("strategy", ["edgs", "3dgs", "mcmc"])
 def test_two_ranks_equal_one_process_with_the_whole_batch(scene_dir, tmp_path, strategy):
     args = [str(scene_dir), *COMMON]
-    if strategy == "3dgs":
-        config = tmp_path / "3dgs.json"
-        config.write_text(json.dumps(REFINE_3DGS))
+    if strategy in STRATEGY_CONFIGS:
+        config = tmp_path / f"{strategy}.json"
+        config.write_text(json.dumps(STRATEGY_CONFIGS[strategy]))
         args += ["--config", str(config)]
     else:
         args += ["--strategy", "edgs"]
+    if strategy == "mcmc":
+        args += ["--random-background"]  # one random colour per view of the global batch, drawn alike
     ddp = _run([*args, "--out", str(tmp_path / "ddp")], ranks=2)
     _run([*args, "--out", str(tmp_path / "one")])
     together, alone = _gaussians(tmp_path / "ddp"), _gaussians(tmp_path / "one")
     for name, value in alone.items():
         assert together[name].shape == value.shape, name
         gap = float((together[name] - value).abs().max())
-        assert torch.allclose(together[name], value, rtol=0, atol=1e-5), (name, gap)
+        assert torch.equal(together[name], value), (name, gap)
     m_ddp, m_one = _metrics(tmp_path / "ddp"), _metrics(tmp_path / "one")
     assert m_ddp["data_parallel"] == {"processes": 2, "batch_size": 2} and "data_parallel" not in m_one
     assert m_ddp["num_gaussians"] == m_one["num_gaussians"] and m_ddp["steps"] == STEPS
     if strategy == "3dgs":
         assert m_one["num_gaussians"] > 1.3 * m_one["initial_gaussians"]  # densified inside the 50 steps
-    assert abs(m_ddp["test"]["psnr"] - m_one["test"]["psnr"]) < 1e-4
+    if strategy == "mcmc":
+        assert m_one["num_gaussians"] > 1.15 * m_one["initial_gaussians"]  # grew by 5 % at 20, 30, 40
+    assert m_ddp["test"] == m_one["test"]
     assert ddp.stdout.count("run folder:") == 1  # rank 0 alone prints the summary
 
 

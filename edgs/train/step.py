@@ -7,7 +7,9 @@ and the strategy sees the statistics of all B renders: each render's info says n
 the loss averages over), which is how gsplat's DefaultStrategy undoes the 1/B of the mean in its
 screen-space gradients. Schedules count optimiser steps. Under torchrun (edgs.train.distributed) each
 rank renders its share of the batch and the gradients and the loss are averaged over the ranks before the
-optimiser step. B = 1 in one process is the single-view step, bit for bit.
+optimiser step. The strategy's regulariser (MCMC's) is backpropagated once, into the averaged photometric
+gradients, in one process as on every rank: 2 ranks x 1 view are then 1 process x 2 views bit for bit.
+B = 1 in one process is the single-view step, bit for bit.
 """
 from __future__ import annotations
 
@@ -62,6 +64,18 @@ def batch_mse(images: list, targets: list) -> float:
     return sum(errors) / len(errors)
 
 
+def add_regulariser(regulariser, photometric: float) -> float:
+    """Backpropagate the strategy's regulariser (a 0-dim tensor, or 0.0 when it has none) into the gradients
+    of the photometric loss, once these are averaged over the ranks; returns photometric + regulariser,
+    summed in float32 as the loss tensor would be. Its gradient is added once, after the batch's mean: the
+    same sum in one process and on every rank (adding it on each rank before the average rounds otherwise)."""
+    if not torch.is_tensor(regulariser):
+        return photometric + regulariser
+    regulariser.backward()
+    value = regulariser.detach()
+    return float(value.new_tensor(photometric) + value)
+
+
 def train_step(trainer, step: int) -> dict:
     """One optimiser + strategy step of `trainer` (edgs.train.trainer.Trainer) on its rank's share of the next
     batch; returns the batch's loss, PSNR (dB, of the batch's mean squared error) and loss parts, averaged
@@ -80,18 +94,20 @@ def train_step(trainer, step: int) -> dict:
         images, infos = render_batch(params, cameras, sh_degree, backgrounds, strategy.absgrad)
         info = infos[0] if len(infos) == 1 else infos  # the strategies take one render's info or a batch's list
         strategy.step_pre_backward(params, state.optimizers, state.strategy_state, step, info)
-        loss, parts = batch_loss(images, targets, cfg.loss.ssim_lambda, cfg.loss.fused_ssim)
-        loss = loss + strategy.regularisation(params)
-    if not parallel.active and not torch.isfinite(loss):  # across ranks: checked once averaged
+        photometric, parts = batch_loss(images, targets, cfg.loss.ssim_lambda, cfg.loss.fused_ssim)
+        regulariser = strategy.regularisation(params)  # of the parameters only: the same on every rank
+    if not parallel.active and not torch.isfinite(photometric + regulariser):  # across ranks: once averaged
         raise trainer.diverged(step, "loss")
     with timer("backward"):
-        loss.backward()
-    scalars = {"loss": float(loss.detach()), "mse": batch_mse(images, targets), **parts}
+        photometric.backward()
+    scalars = {"loss": float(photometric.detach()), "mse": batch_mse(images, targets), **parts}
     if parallel.active:
         with timer("all-reduce"):
             scalars = parallel.average_gradients(params, scalars)
-        if not math.isfinite(scalars["loss"]):
-            raise trainer.diverged(step, "loss")
+    with timer("backward"):
+        scalars["loss"] = add_regulariser(regulariser, scalars["loss"])
+    if parallel.active and not math.isfinite(scalars["loss"]):
+        raise trainer.diverged(step, "loss")
     with timer("optimizer"):
         for optimizer in state.optimizers.values():
             optimizer.step()
