@@ -36,7 +36,10 @@ def load_world_scene(config):
         raise EdgsError("no scene given")
     from edgs.scene import load_scene
 
-    return load_scene(config.scene, format=config.scene_format or None, data_factor=config.data_factor)
+    edgs = config.init.edgs if config.init.method == "edgs" else {}
+    # an init on Dask workers: they load the images themselves, from the scene's absolute path
+    path = Path(config.scene).resolve() if edgs.get("workers") or edgs.get("cluster") else config.scene
+    return load_scene(path, format=config.scene_format or None, data_factor=config.data_factor)
 
 
 def upgrade_metrics(metrics: dict) -> dict:

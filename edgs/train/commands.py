@@ -21,6 +21,9 @@ def _steps_list(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(f"expected step numbers like 1000,7000: {text}") from exc
 
 
+# flags of `edgs train` / `edgs run` that set a field of the EDGS init's InitConfig (config init.edgs)
+INIT_FLAGS = (("init_refs", "num_references"), ("init_samples", "samples_per_reference"),
+              ("init_workers", "workers"), ("init_cluster", "cluster"))
 NO_BUDGET = ("0", "none", "off")  # --time-budget values that switch a budget off (edgs run's CPU default)
 
 
@@ -38,6 +41,13 @@ def _add_common(p: argparse.ArgumentParser) -> None:
                    help=f"EDGS init: reference-view budget (default: {e.num_references}; Gaussians = refs x samples)")
     p.add_argument("--init-samples", type=int, default=None,
                    help=f"EDGS init: points sampled per reference (default: {e.samples_per_reference})")
+    p.add_argument("--init-workers", type=int, default=None, metavar="N",
+                   help="EDGS init: match and triangulate the references on a local Dask cluster of N worker "
+                        f"processes, as `edgs init --workers` (the same init; needs pip install 'edgs[cluster]'; "
+                        f"default: {e.workers}, in this process)")
+    p.add_argument("--init-cluster", default=None, metavar="ADDRESS",
+                   help="EDGS init: on an existing Dask scheduler instead, e.g. tcp://host:8786, as `edgs init "
+                        "--cluster` (the scene at the same path on every worker; default: none)")
     p.add_argument("--strategy", default=None, choices=[*STRATEGIES, *STRATEGY_ALIASES],
                    help="density control: edgs (no densification, the EDGS schedule; 'none' is its old name), "
                         f"3dgs (gsplat DefaultStrategy), mcmc (default: {d.strategy.name})")
@@ -149,9 +159,7 @@ def config_from_args(args, base=None):
             init = {"method": spec}
         else:
             raise EdgsError(f"--init {spec}: expected edgs, sfm, random or ply:PATH")
-    budget = {key: getattr(args, flag) for flag, key in (("init_refs", "num_references"),
-                                                          ("init_samples", "samples_per_reference"))
-              if getattr(args, flag, None) is not None}
+    budget = {key: getattr(args, flag) for flag, key in INIT_FLAGS if getattr(args, flag, None) is not None}
     if budget:
         init = {**init, "edgs": {**config.init.edgs, **budget}}
     if getattr(args, "eval_steps", None) is not None:

@@ -104,6 +104,8 @@ def run_metrics(result: dict, counts: dict, seconds: dict, labels: dict, init_in
                "seconds": seconds, "convergence_note": note, "per_view": result["per_view"],
                "init_quality": {"matching": init_info.get("matching", {}),
                                 "step0_train": init_info.get("step0_train", {})}}
+    if "ran_on" in init_info:  # the EDGS init: serial, or the Dask cluster of init.edgs.workers / cluster
+        metrics["init_quality"]["ran_on"] = init_info["ran_on"]
     for key in ("lpips_reason", "test_reason"):
         if key in result:
             metrics[key] = result[key]
