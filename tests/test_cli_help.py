@@ -61,7 +61,8 @@ def test_training_flags_state_the_trainconfig_defaults():
     d, e = TrainConfig(), InitConfig()
     expected = {"--steps": d.steps, "--seed": d.seed, "--device": d.device, "--background": d.background,
                 "--init": d.init.method, "--strategy": d.strategy.name, "--checkpoint-every": d.checkpoint_every,
-                "--eval-every": d.eval.every, "--init-refs": e.num_references, "--init-samples": e.samples_per_reference}
+                "--eval-every": d.eval.every, "--init-refs": e.num_references, "--init-samples": e.samples_per_reference,
+                "--init-workers": e.workers}
     parser = dict(all_parsers())[("edgs", "train")]
     by_flag = {a.option_strings[0]: a for a in parser._actions if a.option_strings}
     for flag, value in expected.items():
@@ -71,3 +72,8 @@ def test_training_flags_state_the_trainconfig_defaults():
     assert config_from_args(args) == TrainConfig(scene="scene", out="run")
     args = build_parser().parse_args(["train", "scene", "--out", "run", "--init-refs", "7", "--init-samples", "50"])
     assert config_from_args(args).init.edgs == {"num_references": 7, "samples_per_reference": 50}
+    args = build_parser().parse_args(["train", "scene", "--out", "run", "--init-workers", "3",
+                                      "--init-cluster", "tcp://h:8786"])
+    assert config_from_args(args).init.edgs == {"workers": 3, "cluster": "tcp://h:8786"}
+    args = build_parser().parse_args(["run", "photos", "--out", "run", "--init-workers", "2"])
+    assert (args.init_workers, args.init_cluster) == (2, None)  # edgs run takes them too

@@ -110,3 +110,26 @@ def test_a_local_cluster_leaves_this_process_environment_as_it_was(generated_sce
     assert main(["init", str(generated_scene_dir.root / "colmap"), "--out", str(tmp_path), "--workers", "1",
                  "--refs", "2", "--samples", "100", "--quality-views", "1", "--quiet"]) == 0
     assert dict(os.environ) == before
+
+
+def test_train_init_workers_gives_the_serial_init(generated_scene_dir, tmp_path):
+    """`edgs train --init-workers 2` runs its EDGS init on a 2-worker local cluster and trains from the very
+    Gaussians of the serial init: the same model after 2 steps, byte for byte, and the cluster recorded."""
+    scene = str(generated_scene_dir.root / "colmap")
+    common = ["--init", "edgs", "--init-refs", "4", "--init-samples", "300", "--steps", "2", "--eval-every", "0",
+              "--checkpoint-every", "0", "--quiet"]
+    runs = {"serial": [], "workers": ["--init-workers", "2"]}
+    for name, flags in runs.items():
+        assert main(["train", scene, "--out", str(tmp_path / name), *common, *flags]) == 0
+    serial, cluster = tmp_path / "serial", tmp_path / "workers"
+    assert (cluster / "point_cloud.ply").read_bytes() == (serial / "point_cloud.ply").read_bytes()
+    m_serial, m_cluster = (json.loads((d / "metrics.json").read_text()) for d in (serial, cluster))
+    assert m_cluster["initial_gaussians"] == m_serial["initial_gaussians"] > 0
+    assert m_cluster["init_quality"]["step0_train"] == m_serial["init_quality"]["step0_train"]
+    assert m_serial["init_quality"]["ran_on"] == {"executor": "serial"}
+    ran_on = m_cluster["init_quality"]["ran_on"]
+    assert ran_on["executor"] == "dask" and ran_on["workers"] == 2 and ran_on["local"]
+    from edgs.train.config import load_config
+
+    assert load_config(cluster / "config.yaml").init.edgs["workers"] == 2  # what --resume runs it with again
+    assert "workers" not in load_config(serial / "config.yaml").init.edgs

@@ -43,8 +43,8 @@ def _add_common(p: argparse.ArgumentParser) -> None:
                    help=f"EDGS init: points sampled per reference (default: {e.samples_per_reference})")
     p.add_argument("--init-workers", type=int, default=None, metavar="N",
                    help="EDGS init: match and triangulate the references on a local Dask cluster of N worker "
-                        f"processes, as `edgs init --workers` (the same init; needs pip install 'edgs[cluster]'; "
-                        f"default: {e.workers}, in this process)")
+                        f"processes, as `edgs init --workers`: the same init (default: {e.workers}, in this "
+                        "process; needs pip install 'edgs[cluster]')")
     p.add_argument("--init-cluster", default=None, metavar="ADDRESS",
                    help="EDGS init: on an existing Dask scheduler instead, e.g. tcp://host:8786, as `edgs init "
                         "--cluster` (the scene at the same path on every worker; default: none)")
