@@ -22,6 +22,8 @@ from edgs.errors import EdgsError
 TASK_RETRIES = 3
 CONNECT_TIMEOUT_S = 30
 WAIT_FOR_WORKERS_S = 300
+PRE_SPAWN_ENVIRON = "distributed.nanny.pre-spawn-environ"  # the environment a nanny gives its worker
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 
 
 def import_distributed():
@@ -72,12 +74,35 @@ def _connect(distributed, address: str):
 
 
 def local_cluster(workers: int):
-    """A LocalCluster of `workers` processes with one thread each, without a dashboard or its logs (close it,
-    or use it as a context manager, within kept_environment: see there)."""
+    """A LocalCluster of `workers` processes with one Dask thread each, without a dashboard or its logs,
+    whose processes start with this process's environment but for the thread counts (worker_environment;
+    close it, or use it as a context manager, within kept_environment: see there)."""
+    import dask
+
     distributed = import_distributed()
-    with kept_environment():
+    with kept_environment(), dask.config.set({PRE_SPAWN_ENVIRON: worker_environment(workers)}):
         return distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                         dashboard_address=None, silence_logs=logging.CRITICAL)
+
+
+def worker_environment(workers: int, environ=None) -> dict:
+    """The nanny's pre-spawn environment of a local cluster of `workers` processes (what Dask writes into a
+    worker's environment before it starts; a variable set in this process's environment wins over it):
+
+    * MALLOC_TRIM_THRESHOLD_ not set (Dask sets 65536): setting it switches off glibc's dynamic mmap
+      threshold, so that every buffer over 128 kB is a fresh mmap, page-faulted in at each use and unmapped
+      at each free: a short bench run made ~10x the page faults of the same run in a plain process
+      (docs/scaling.md, "A run inside a worker"; bench/worker_overhead.py);
+    * OMP_NUM_THREADS, MKL_NUM_THREADS, OPENBLAS_NUM_THREADS (Dask sets 1): this process's torch threads
+      shared out between the workers, so that 1 worker computes on the threads this process has (torch's
+      and numpy's BLAS; OpenCV keeps its own pool) and N workers on as many cores do not oversubscribe them."""
+    import torch
+
+    environ = os.environ if environ is None else environ
+    threads = str(max(1, torch.get_num_threads() // max(1, workers)))
+    spawn = {"MALLOC_TRIM_THRESHOLD_": None}
+    spawn.update({name: environ.get(name, threads) for name in THREAD_VARIABLES})
+    return spawn
 
 
 @contextmanager
