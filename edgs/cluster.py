@@ -24,6 +24,9 @@ CONNECT_TIMEOUT_S = 30
 WAIT_FOR_WORKERS_S = 300
 PRE_SPAWN_ENVIRON = "distributed.nanny.pre-spawn-environ"  # the environment a nanny gives its worker
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+# a worker's statistical profiler samples every thread's stack every 10 ms for the dashboard, which our
+# local clusters do not start: off (docs/scaling.md, "A run inside a worker")
+PROFILER = "distributed.worker.profile.enabled"
 
 
 def import_distributed():
@@ -74,13 +77,14 @@ def _connect(distributed, address: str):
 
 
 def local_cluster(workers: int):
-    """A LocalCluster of `workers` processes with one Dask thread each, without a dashboard or its logs,
-    whose processes start with this process's environment but for the thread counts (worker_environment;
-    close it, or use it as a context manager, within kept_environment: see there)."""
+    """A LocalCluster of `workers` processes with one Dask thread each, without a dashboard, its logs or the
+    workers' profiler, whose processes start with this process's environment but for the thread counts
+    (worker_environment; close it, or use it as a context manager, within kept_environment: see there)."""
     import dask
 
     distributed = import_distributed()
-    with kept_environment(), dask.config.set({PRE_SPAWN_ENVIRON: worker_environment(workers)}):
+    settings = {PRE_SPAWN_ENVIRON: worker_environment(workers), PROFILER: False}
+    with kept_environment(), dask.config.set(settings):
         return distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                         dashboard_address=None, silence_logs=logging.CRITICAL)
 

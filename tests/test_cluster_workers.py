@@ -1,7 +1,8 @@
 """The worker processes of our local clusters compute as the launching process does (issue 15): Dask's
 nanny starts workers with MALLOC_TRIM_THRESHOLD_=65536 (every buffer over 128 kB a fresh mmap, page-faulted
-at each use: a training run took ~20 % more CPU time in a worker, docs/scaling.md) and OMP_NUM_THREADS=1;
-edgs.cluster.local_cluster leaves the allocator as it is here and shares this process's threads out."""
+at each use: a short bench run made 10x the page faults in a worker, docs/scaling.md) and OMP_NUM_THREADS=1;
+edgs.cluster.local_cluster leaves the allocator as it is here, shares this process's threads out and starts
+no profiler."""
 from __future__ import annotations
 
 import json
@@ -16,7 +17,7 @@ pytest.importorskip("distributed")
 
 from _cluster_probe import probe  # noqa: E402  (tests/ is on sys.path under pytest)
 
-from edgs.cluster import THREAD_VARIABLES, dask_client, worker_environment  # noqa: E402
+from edgs.cluster import PROFILER, THREAD_VARIABLES, dask_client, worker_environment  # noqa: E402
 
 PROBE = Path(__file__).with_name("_cluster_probe.py")
 
@@ -30,6 +31,12 @@ def _fresh_process(**env) -> dict:
     return json.loads(done.stdout)
 
 
+def _profiler_on() -> bool:
+    import dask
+
+    return bool(dask.config.get(PROFILER))
+
+
 def test_a_task_on_a_local_worker_sees_this_process_threads_and_allocator():
     import torch
 
@@ -37,11 +44,13 @@ def test_a_task_on_a_local_worker_sees_this_process_threads_and_allocator():
     dask_default = _fresh_process(MALLOC_TRIM_THRESHOLD_="65536")  # what a Dask nanny gives its worker
     with dask_client(workers=1) as client:
         there = client.submit(probe, pure=False).result()
+        profiling = list(client.run(_profiler_on).values())
     # the probe tells the two allocators apart: 256 faults per 1 MB buffer when every allocation is an mmap
     assert dask_default["faults_per_allocation"] > 100 and here["faults_per_allocation"] < 16
     assert there["faults_per_allocation"] < 16, there
     assert there["environ"]["MALLOC_TRIM_THRESHOLD_"] == os.environ.get("MALLOC_TRIM_THRESHOLD_")
     assert there["torch_threads"] == torch.get_num_threads()
+    assert profiling == [False]  # no statistical profiler sampling the task's stack every 10 ms
     assert there["cv2_threads"] == here["cv2_threads"]
 
 
