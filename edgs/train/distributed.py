@@ -61,8 +61,13 @@ def process_group(device: torch.device):
     dist.init_process_group(backend_for(device), timeout=timedelta(minutes=minutes))
     try:
         yield
-    finally:
-        dist.destroy_process_group()
+    except BaseException:
+        dist.destroy_process_group()  # no barrier: the other ranks may be inside a collective
+        raise
+    # every rank leaves its last collective before any tears down: a gloo rank whose peer destroyed the group
+    # while it was still finishing one aborted ("terminate called without an active exception", seen once in CI)
+    dist.barrier()
+    dist.destroy_process_group()
 
 
 class DataParallel:
