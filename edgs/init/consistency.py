@@ -58,6 +58,7 @@ def colour_votes(points: np.ndarray, colours: np.ndarray, cameras: list[Camera],
     if origin is not None:
         ref_rays = points - origin
         ref_rays /= np.linalg.norm(ref_rays, axis=1, keepdims=True)
+        min_cos = np.cos(np.radians(max_angle_deg))
     for cam, image in zip(cameras, images):
         uv, z = project(cam.projection, points)
         with np.errstate(invalid="ignore"):
@@ -65,7 +66,7 @@ def colour_votes(points: np.ndarray, colours: np.ndarray, cameras: list[Camera],
             if origin is not None:
                 rays = points - cam.center
                 cos = np.einsum("ij,ij->i", rays, ref_rays) / np.linalg.norm(rays, axis=1)
-                inside &= cos >= np.cos(np.radians(max_angle_deg))
+                inside &= cos >= min_cos
         idx = np.flatnonzero(inside)
         if len(idx) == 0:
             continue
@@ -83,9 +84,9 @@ def consistent_matches(points: np.ndarray, passes: np.ndarray, ref_image: np.nda
     points (J, H*W, 3) triangulated with each neighbour; passes (J, H*W) bool; ref_image (H, W, 3) the
     reference image; cameras/images: the check views and their images (not blurred yet); origin (3,):
     the reference's centre; max_angle_deg: see colour_votes."""
-    out = np.zeros_like(passes)
     if not passes.any() or not cameras:
         return passes.copy()
+    out = np.zeros_like(passes)
     ref_colours = blurred(ref_image).reshape(-1, 3)
     views = [blurred(image) for image in images]
     for j in range(passes.shape[0]):
