@@ -1,4 +1,5 @@
 """Whole EDGS initialisation on a generated scene with analytic ground truth."""
+import dataclasses
 import json
 
 import numpy as np
@@ -292,3 +293,39 @@ def test_point_cloud_path_follows_sh_rest_mode(generated):
     np.testing.assert_array_equal(sh["paper"][:, 1:], fit_sh(dirs, seen_colours, used, 3)[:, 1:])
     np.testing.assert_array_equal(sh["residual"], fit_sh(dirs, seen_colours, used, 3, dc=dc))
     assert not np.allclose(sh["paper"][:, 1:], sh["residual"][:, 1:])
+
+
+class _TrueFlowMatcher:
+    """match_views from the generated world's ray-cast geometry (tests/_init_helpers.true_flow)."""
+
+    def __init__(self, world):
+        self.world, self.calls = world, []
+
+    def match_views(self, scene, a, b):
+        from _init_helpers import true_flow
+
+        self.calls.append((a, b))
+        out = []
+        for i, j in ((a, b), (b, a)):
+            uv, visible = true_flow(self.world, scene.cameras[i], scene.cameras[j])
+            out.append((uv.astype(np.float32), visible.astype(np.float32)))
+        return tuple(out)
+
+
+def test_a_matcher_object_with_views_gets_the_pairs_and_sets_the_points(generated):
+    """initialize(matcher=...) uses the given object's match_views(scene, a, b) once per planned pair; with
+    exact matches the sampled points lie on the analytic surface far tighter than with the dense matcher."""
+    from edgs.init.pipeline import neighbour_views, reference_views
+    from edgs.init.tasks import MatchPlan
+
+    scene, world = generated
+    config = InitConfig(num_references=3, samples_per_reference=2000, fill_holes=0.0)
+    matcher = _TrueFlowMatcher(world)
+    result = initialize(scene, config, progress=False, matcher=matcher)
+    refs = reference_views(scene, config)
+    assert matcher.calls == MatchPlan(refs, neighbour_views(scene, refs, config.num_neighbours, config)).pairs()
+    d = np.abs(world.distance(result.gaussians.means.double().numpy()))
+    assert (d < 0.001 * _diag(world)).mean() >= 0.97
+    assert result.info["matching"]["epipolar_p90_px"] < 1e-3
+    with pytest.raises(Exception, match="this process only"):
+        initialize(scene, dataclasses.replace(config, workers=2), progress=False, matcher=matcher)

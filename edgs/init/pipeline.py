@@ -42,11 +42,13 @@ class InitResult:
 
 
 def initialize(scene: Scene, config: InitConfig | None = None, progress: bool = True,
-               background=None) -> InitResult:
+               background=None, matcher=None) -> InitResult:
     """EDGS initialisation of `scene` (in whatever frame it is given, e.g. scene.normalized()).
 
     background: (3,) RGB in [0, 1] that renders are composited onto (the trainer's), or None;
     used only by hole filling.
+    matcher: a matcher object to use instead of the one config.matcher names (edgs/init/matchers/base.py's
+    interface, or any object with `match_views(scene, a, b)`, see tasks.match_pair); this process only.
 
     Returns Gaussians with SH degree 3, isotropic scale k * depth / focal, identity
     rotation, the configured opacity, plus per-stage seconds and counts.
@@ -58,7 +60,7 @@ def initialize(scene: Scene, config: InitConfig | None = None, progress: bool = 
     if config.matcher == "pointcloud":
         parts, info, preview = pointcloud_parts(scene, config, timer, progress)
     else:  # Sec. 3.2-3.5, reference view by reference view, then hole filling
-        parts, info, preview = matched_gaussians(scene, config, progress, timer, background)
+        parts, info, preview = matched_gaussians(scene, config, progress, timer, background, matcher)
     with timer.stage("assemble"):
         carved = carve_visual_hull(scene, parts) if config.use_alpha_mask and config.matcher != "pointcloud" else 0
         gaussians = assemble(parts, config)  # Sec. 3.4: the union over the references
@@ -85,7 +87,7 @@ def neighbour_views(scene: Scene, references: list[int], count: int, config: Ini
 
 
 def matched_gaussians(scene: Scene, config: InitConfig, progress: bool, timer: StageTimer,
-                      background=None) -> tuple[list, dict, dict | None]:
+                      background=None, matcher=None) -> tuple[list, dict, dict | None]:
     """The matched path: ReferencePoints of every reference view, an info dict and the preview of the
     first reference (InitResult.preview).
 
@@ -100,7 +102,7 @@ def matched_gaussians(scene: Scene, config: InitConfig, progress: bool, timer: S
         nbs = neighbour_views(scene, refs, config.num_neighbours, config)
     plan = MatchPlan(refs, nbs)
     work = ReferenceWork(scene, plan, config, background)
-    with open_executor(config) as executor:
+    with open_executor(config, matcher) as executor:
         outputs = executor.run(work, progress)  # Sec. 3.2-3.5, reference by reference
         add_seconds(timer, executor.seconds, *(out.seconds for out in outputs))
         parts = [out.part for out in outputs]
@@ -113,14 +115,20 @@ def matched_gaussians(scene: Scene, config: InitConfig, progress: bool, timer: S
     return parts, info, outputs[0].preview
 
 
-def open_executor(config: InitConfig):
+def open_executor(config: InitConfig, matcher=None):
     """Where the init's tasks run: a DaskExecutor when config.workers or config.cluster ask for a cluster
-    (edgs/init/distributed.py), else a SerialExecutor (this process). Use it as a context manager."""
+    (edgs/init/distributed.py), else a SerialExecutor (this process; `matcher` replaces the config's).
+    Use it as a context manager."""
     if config.workers or config.cluster:
         from edgs.init.distributed import DaskExecutor
 
+        if matcher is not None:
+            from edgs.errors import EdgsError
+
+            raise EdgsError("init: a matcher object runs in this process only; drop --workers / --cluster")
+
         return DaskExecutor(config.workers, config.cluster)
-    return SerialExecutor()
+    return SerialExecutor(matcher)
 
 
 def add_seconds(timer: StageTimer, *seconds: dict) -> None:

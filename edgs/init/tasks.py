@@ -108,9 +108,14 @@ class ReferenceWork:
 
 
 def match_pair(matcher, scene: Scene, a: int, b: int) -> PairMatch:
-    """Dense matches of views a and b in both directions (Sec. 3.2)."""
+    """Dense matches of views a and b in both directions (Sec. 3.2). A matcher with a
+    `match_views(scene, a, b)` method (one that needs the cameras, or a known geometry) gets the scene and
+    the view ids; the others get the two images (`match_both`)."""
     t0 = time.perf_counter()
-    forward, backward = matcher.match_both(scene.image(a), scene.image(b))
+    if hasattr(matcher, "match_views"):
+        forward, backward = matcher.match_views(scene, a, b)
+    else:
+        forward, backward = matcher.match_both(scene.image(a), scene.image(b))
     return PairMatch(forward, backward, time.perf_counter() - t0)
 
 
@@ -159,12 +164,13 @@ def match_preview(part: ReferencePoints, neighbours: list[int], matches: list, c
 class SerialExecutor:
     """Runs the tasks one after another in this process, in reference order; a pair's matches are kept
     only until the references that take them are done. `seconds`: its own time per stage (the matcher's
-    construction)."""
+    construction). matcher: a matcher object to use instead of the one the config names."""
 
     description = {"executor": "serial"}
 
-    def __init__(self) -> None:
+    def __init__(self, matcher=None) -> None:
         self.seconds: dict[str, float] = {}
+        self.matcher = matcher
 
     def run(self, work: ReferenceWork, progress: bool) -> list[ReferenceOutput]:
         from tqdm.auto import tqdm
@@ -172,7 +178,7 @@ class SerialExecutor:
         from edgs.init.matchers import make_matcher
 
         t0 = time.perf_counter()
-        matcher = make_matcher(work.config)
+        matcher = self.matcher if self.matcher is not None else make_matcher(work.config)
         self.seconds["matching"] = time.perf_counter() - t0
         plan, uses_left, held = work.plan, work.plan.uses(), {}
         outputs = []

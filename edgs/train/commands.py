@@ -114,7 +114,7 @@ def add_parser(subparsers) -> None:
     e.add_argument("--device", default="auto", help="auto | cpu | cuda")
     e.set_defaults(func=cmd_eval)
 
-    d = subparsers.add_parser("demo", help="generate a small scene, initialise, train, evaluate (~1.5-3 min on 2 CPU cores)")
+    d = subparsers.add_parser("demo", help="generate a small scene, initialise, train, evaluate (3-7 min on 2 CPU cores)")
     d.add_argument("--out", required=True, help="output folder (the scene in OUT/scene, the run in OUT/run)")
     d.add_argument("--init", default="edgs", help="edgs | sfm | random (default: edgs)")
     d.add_argument("--steps", type=int, default=DEMO["steps"], help="optimisation steps")
