@@ -59,6 +59,20 @@ def test_loss_falls_and_reaches_psnr_floor(tiny_scene, tmp_path):
     assert abs(saved["test"]["psnr"] - rows[-1]["psnr"]) < 1e-6
 
 
+def test_zero_steps_evaluates_and_exports_the_init(tiny_scene, tmp_path):
+    """--steps 0: the run ends at once with the init as its model; the curve's one row and the protocol
+    evaluation agree, and the .ply holds the initial Gaussians."""
+    from edgs.io.ply import read_ply
+
+    trainer, metrics = _run(_config(tmp_path, steps=0), tiny_scene)
+    assert [r["step"] for r in trainer.history] == [0]
+    assert metrics["steps"] == 0 and metrics["num_gaussians"] == metrics["initial_gaussians"]
+    assert abs(metrics["test"]["psnr"] - trainer.history[0]["psnr"]) < 1e-6
+    exported = tiny_scene.normalization.apply_gaussians(read_ply(tmp_path / "run" / "point_cloud.ply"))
+    assert torch.allclose(exported.means, trainer.export_gaussians().means, atol=1e-5)
+    assert (tmp_path / "run" / "psnr_over_time.png").is_file()
+
+
 def test_ply_round_trip_world_frame(tiny_scene, tmp_path):
     from edgs.io.ply import read_ply
     from edgs.train.rendering import gaussians_to_params, render_image

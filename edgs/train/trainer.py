@@ -281,7 +281,7 @@ class Trainer:
             from tqdm import tqdm
 
             bar = tqdm(total=cfg.steps, initial=state.step, desc="train", dynamic_ncols=True)
-        if not state.history and state.step == 0 and 0 not in eval_steps:
+        if not state.history and state.step == 0:  # the curve starts at the init (also for --steps 0)
             self._record(0)
         pace = self._pace = RunPace(self)
         with self._sigint_checkpoints():
