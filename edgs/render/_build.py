@@ -19,9 +19,12 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-SOURCES = ("raster.cpp", "project.h", "ssim.cpp")
+SOURCES = ("raster.cpp", "project.h", "composite_avx512.h", "ssim.cpp")
 FLAGS = ("-O3", "-march=native", "-fopenmp", "-shared", "-fPIC", "-std=c++17", "-fno-math-errno", "-fno-trapping-math")
 LIB_NAME = "libedgs_kernels.so"
+# The portable compositing loops instead of the AVX-512 ones (csrc/composite_avx512.h); also chosen by
+# EDGS_PORTABLE_COMPOSITING=1 in the environment. Tests build both and compare them.
+PORTABLE_COMPOSITING = ("-DEDGS_PORTABLE_COMPOSITING",)
 
 _state: dict = {"lib": None, "error": None}
 
@@ -54,14 +57,15 @@ def source_dir() -> Path:
     return Path(__file__).with_name("csrc")
 
 
-def build_key(compiler: str, src_dir: Path | None = None) -> str:
-    """Hash of the sources in `src_dir` (default: the package's), the flags, the compiler and the CPU."""
+def build_key(compiler: str, src_dir: Path | None = None, defines: tuple = ()) -> str:
+    """Hash of the sources in `src_dir` (default: the package's), the flags (with `defines`), the compiler
+    and the CPU."""
     h = hashlib.sha256()
     src_dir = source_dir() if src_dir is None else Path(src_dir)
     for name in SOURCES:
         h.update(name.encode())
         h.update((src_dir / name).read_bytes())
-    h.update(" ".join(FLAGS).encode())
+    h.update(" ".join(FLAGS + tuple(defines)).encode())
     try:
         version = subprocess.run([compiler, "--version"], capture_output=True, text=True, timeout=30).stdout
     except (OSError, subprocess.SubprocessError):
@@ -71,32 +75,34 @@ def build_key(compiler: str, src_dir: Path | None = None) -> str:
     return h.hexdigest()[:20]
 
 
-def _build(compiler: str, target: Path, src_dir: Path) -> None:
+def _build(compiler: str, target: Path, src_dir: Path, defines: tuple = ()) -> None:
     from edgs.io.files import atomic_path
 
     with atomic_path(target) as tmp:
-        cmd = [compiler, *FLAGS, "-o", str(tmp), str(src_dir / "raster.cpp"), str(src_dir / "ssim.cpp")]
+        cmd = [compiler, *FLAGS, *defines, "-o", str(tmp), str(src_dir / "raster.cpp"), str(src_dir / "ssim.cpp")]
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
         if proc.returncode != 0:
             raise RuntimeError(f"compiling the CPU kernels failed ({' '.join(cmd)}):\n{proc.stderr[-4000:]}")
 
 
-def build_library(src_dir: Path, compiler: str | None = None) -> Path:
-    """The shared library built from the kernel sources in `src_dir` (cached by build_key).
+def build_library(src_dir: Path, compiler: str | None = None, defines: tuple = ()) -> Path:
+    """The shared library built from the kernel sources in `src_dir` (cached by build_key), with the
+    extra compiler `defines` (e.g. PORTABLE_COMPOSITING).
 
     Any folder holding SOURCES works: the package's own, or an earlier revision's for A/B benchmarks."""
     compiler = compiler or _compiler()
     if compiler is None:
         raise RuntimeError("no C++ compiler found (install g++ or set $CXX)")
-    key = build_key(compiler, src_dir)
+    defines = tuple(defines)
+    key = build_key(compiler, src_dir, defines)
     target = cache_dir() / key / LIB_NAME
     if not target.exists():
         try:
-            _build(compiler, target, Path(src_dir))
+            _build(compiler, target, Path(src_dir), defines)
         except OSError:  # cache not writable: build under the temporary directory instead
             target = Path(tempfile.gettempdir()) / f"edgs-kernels-{os.getuid()}" / key / LIB_NAME
             if not target.exists():
-                _build(compiler, target, Path(src_dir))
+                _build(compiler, target, Path(src_dir), defines)
     return target
 
 
@@ -121,7 +127,8 @@ def load() -> ctypes.CDLL | None:
 
         if os.environ.get("EDGS_DISABLE_KERNELS"):
             raise RuntimeError("disabled by EDGS_DISABLE_KERNELS")
-        _state["lib"] = ctypes.CDLL(str(build_library(source_dir())))
+        defines = PORTABLE_COMPOSITING if os.environ.get("EDGS_PORTABLE_COMPOSITING") else ()
+        _state["lib"] = ctypes.CDLL(str(build_library(source_dir(), defines=defines)))
     except Exception as exc:  # noqa: BLE001 - any failure means "use the fallback"
         _state["error"] = f"{type(exc).__name__}: {exc}"
     return _state["lib"]

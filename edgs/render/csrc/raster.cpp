@@ -10,6 +10,7 @@
 #include <cstdint>
 #include <cstring>
 #include <numeric>
+#include <type_traits>
 #include <vector>
 
 #include "project.h"
@@ -614,6 +615,12 @@ template <typename T, int DM> struct LaneSums {
     }
 };
 
+}  // namespace edgs
+
+#include "composite_avx512.h"  // the AVX-512 loops (where the CPU has them)
+
+namespace edgs {
+
 // One row in the backward pass (see raster_bwd_tile).
 template <typename T, int DT, int W, bool ABS, int DM>
 inline void bwd_row(int base, int D_, int r, T lo, T hi, T dy, T cdy, T bdy, T mx, T ca, T cb, T cc, T op,
@@ -720,6 +727,12 @@ void raster_fwd_tile(const RasterArgs<T>& a, int64_t tile, T* out_colors, T* out
     }
     for (int i = 0; i < D * TILE_PIX; ++i) acc[i] = 0;
     const int64_t start = a.tile_offsets[tile], end = a.tile_offsets[tile + 1];
+#if EDGS_COMPOSITING_AVX512
+    if constexpr (std::is_same<T, float>::value && DT >= 1 && DT <= 4) {
+        const int64_t n_tiles = (int64_t)a.C * ((a.width + TILE - 1) / TILE) * ((a.height + TILE - 1) / TILE);
+        avx512::fwd_tile<DT>(a, tb, start, end, a.tile_offsets[std::min(tile + 2, n_tiles)], trans, last, acc);
+    } else
+#endif
     for (int64_t i = start; i < end; ++i) {
         // every 8 entries: stop when every pixel has finished (the entries after that would change nothing)
         if (((i - start) & 7) == 0 && i > start && tile_finished(trans)) break;
@@ -839,6 +852,18 @@ void raster_bwd_tile(const RasterArgs<T>& a, int64_t tile, const T* v_colors, co
         T* out = isect_grads + i * stride;
         int bx0, bx1, by0, by1;
         const Splat<T>& sp = a.splats[e];
+#if EDGS_COMPOSITING_AVX512
+        if constexpr (std::is_same<T, float>::value && DT >= 1 && DT <= 4) {
+            if (!absgrad) {  // the AVX-512 loops, with the records of the entries ahead prefetched
+                if (i - 8 >= start) _mm_prefetch((const char*)&a.splats[a.tile_list[i - 8]], _MM_HINT_T0);
+                if (splat_box(sp, tx0, tx1, ty0, ty1, bx0, bx1, by0, by1) &&
+                    avx512::bwd_entry<DT>(sp, tb, bx0, bx1, by0, by1, (int32_t)(i - start), row_max_last, trans, tail,
+                                          last, dC, behind, lanes))
+                    bwd_entry_grads(lanes, D, false, sp.mx, sp.ca, sp.cb, sp.cc, sp.op, lane_x, out);
+                continue;
+            }
+        }
+#endif
         if (!splat_box(sp, tx0, tx1, ty0, ty1, bx0, bx1, by0, by1)) continue;
         const T mx = sp.mx, my = sp.my, ca = sp.ca, cb = sp.cb, cc = sp.cc, op = sp.op;
         T col[DM];
