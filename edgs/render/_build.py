@@ -118,6 +118,26 @@ def abi_signature(src_dir: Path | None = None) -> str:
     return "\n".join(decls)
 
 
+def _env_defines() -> tuple:
+    return PORTABLE_COMPOSITING if os.environ.get("EDGS_PORTABLE_COMPOSITING") else ()
+
+
+def compositing_path(defines: tuple | None = None, compiler: str | None = None) -> str:
+    """"avx512" where kernels built with `defines` (default: as load() builds them) composite with the
+    AVX-512 loops (the compiler targets AVX-512 F, VL and BW with -march=native), else "portable"."""
+    defines = _env_defines() if defines is None else tuple(defines)
+    compiler = compiler or _compiler()
+    if compiler is None or PORTABLE_COMPOSITING[0] in defines:
+        return "portable"
+    try:
+        macros = subprocess.run([compiler, "-march=native", "-dM", "-E", "-x", "c++", os.devnull],
+                                capture_output=True, text=True, timeout=60).stdout
+    except (OSError, subprocess.SubprocessError):
+        return "portable"
+    found = all(f"#define __AVX512{isa}__ 1" in macros for isa in ("F", "VL", "BW"))
+    return "avx512" if found else "portable"
+
+
 def load() -> ctypes.CDLL | None:
     """The kernel library (built if needed), or None with the reason in `error()`."""
     if _state["lib"] is not None or _state["error"] is not None:
@@ -127,8 +147,7 @@ def load() -> ctypes.CDLL | None:
 
         if os.environ.get("EDGS_DISABLE_KERNELS"):
             raise RuntimeError("disabled by EDGS_DISABLE_KERNELS")
-        defines = PORTABLE_COMPOSITING if os.environ.get("EDGS_PORTABLE_COMPOSITING") else ()
-        _state["lib"] = ctypes.CDLL(str(build_library(source_dir(), defines=defines)))
+        _state["lib"] = ctypes.CDLL(str(build_library(source_dir(), defines=_env_defines())))
     except Exception as exc:  # noqa: BLE001 - any failure means "use the fallback"
         _state["error"] = f"{type(exc).__name__}: {exc}"
     return _state["lib"]

@@ -1,21 +1,25 @@
 // AVX-512 versions of the float compositing loops of raster.cpp (included from there, after the
-// portable helpers it uses, before the backward's lane sums). One tile row is 16 float lanes in one zmm register; the per-lane tests
-// (span [x0, x1), alpha >= 1/255, sigma >= 0, pixel still open) are __mmask16 k-masks and the state
-// updates are masked moves / FMAs instead of 0/1 float masks multiplied in. The math per pixel is the
-// portable loops' (same operations in the same order, same exp polynomial), so the results agree with
-// them to float rounding (bit for bit where gcc contracts the portable code the same way).
+// portable helpers it uses, before the backward's lane sums). AVX-512 VL on 256-bit registers: the
+// per-lane tests (span [x0, x1), alpha >= 1/255, sigma >= 0, pixel still open) are __mmask8 k-masks and
+// the state updates masked moves / FMAs instead of 0/1 float masks multiplied in. 8 lanes, not 16: this
+// CPU has one 512-bit FMA unit (two 256-bit ones), so a zmm register does no more arithmetic per cycle
+// and most row spans are <= 8 pixels (docs/performance.md, "Faster step, part 2"). The math per pixel
+// is the portable loops' (same operations in the same order, same exp polynomial), so the results
+// agree with them to float rounding (bit for bit where gcc contracts the portable code the same way,
+// as on the development machine).
 //
-// Forward: the tile is composited row by row over chunks of entries: a chunk's per-entry row spans
-// and row quadratics are prepared once, then each open row keeps its transmittance, last index and
-// colour sums in registers while the chunk's entries that cross it are blended in depth order (the
-// same per-pixel sequence as entry by entry). A row whose 16 pixels have all finished is skipped from
-// then on; the tile stops when every row has finished.
-// Backward: entry by entry as the portable loop, each entry's lane sums kept in registers over its rows.
-// Enabled where the compiler targets AVX-512 (-march=native on such a CPU) unless
+// Forward: the tile is composited half row (8 pixels) by half row over chunks of entries: a chunk's
+// row spans and row quadratics are prepared once, then each open half row keeps its transmittance,
+// last index and colour sums in registers while the chunk's entries that cross it are blended in depth
+// order (the same per-pixel sequence as entry by entry), four half rows side by side; a half row whose
+// pixels have all finished is dropped, and the tile stops when none is left.
+// Backward: entry by entry as the portable loop (a row <= 8 pixels is one vector from its first pixel),
+// the entry's lane sums in registers, the records of the entries ahead prefetched.
+// Enabled where the compiler targets AVX-512 F, VL and BW (-march=native on such a CPU) unless
 // EDGS_PORTABLE_COMPOSITING is defined (the build's portable variant, used by the tests).
 #pragma once
 
-#if defined(__AVX512F__) && !defined(EDGS_PORTABLE_COMPOSITING)
+#if defined(__AVX512F__) && defined(__AVX512VL__) && defined(__AVX512BW__) && !defined(EDGS_PORTABLE_COMPOSITING)
 #define EDGS_COMPOSITING_AVX512 1
 #include <immintrin.h>
 
@@ -191,7 +195,7 @@ inline void fwd_blend(const FwdChunk<D>& ch, int hr, int m, float y_centre, Half
     ok = _mm256_mask_cmp_ps_mask(ok, alpha, splat((float)ALPHA_MIN), _CMP_GE_OQ);
     const __m256 next = _mm256_mul_ps(h.t, _mm256_sub_ps(one, alpha));
     const __mmask8 fin = _mm256_mask_cmp_ps_mask(ok, next, splat(1e-4f), _CMP_LE_OQ);
-    const __mmask8 use = _kandn_mask8(fin, ok);
+    const __mmask8 use = (__mmask8)(ok & ~fin);
     const __m256 w = _mm256_mul_ps(alpha, h.t);
     for (int d = 0; d < D; ++d) h.acc[d] = _mm256_mask3_fmadd_ps(w, splat(ch.col[n][d]), h.acc[d], use);
     h.t = _mm256_mask_mov_ps(_mm256_mask_mov_ps(h.t, fin, negate(h.t)), use, next);
