@@ -13,7 +13,8 @@ the same run, D-SSIM forward+backward at 512x384, and a full training step
 --baseline REV builds the kernels (edgs/render/csrc) of git revision REV beside the current ones and
 times both in this process, alternating run by run, so that a speedup is a ratio measured side by side
 (machine speed drifts ~2x between sessions). Both are driven by the current Python bindings, so REV's
-kernels must have the same C interface (checked; the bench refuses otherwise).
+kernels must have the same C interface (checked; the bench refuses otherwise). `--baseline portable` is
+this tree's kernels built with the portable compositing loops instead of the AVX-512 ones.
 """
 from __future__ import annotations
 
@@ -90,6 +91,8 @@ def baseline_library(revision: str) -> str:
 
     from edgs.render import _build
 
+    if revision == "portable":  # this tree's kernels with the portable compositing loops (the fallback)
+        return str(_build.build_library(_build.source_dir(), defines=_build.PORTABLE_COMPOSITING))
     repo = Path(__file__).resolve().parents[1]
     folder = Path(tempfile.mkdtemp(prefix="edgs-baseline-"))
     for name in _build.SOURCES:

@@ -134,7 +134,7 @@ def compositing_path(defines: tuple | None = None, compiler: str | None = None) 
                                 capture_output=True, text=True, timeout=60).stdout
     except (OSError, subprocess.SubprocessError):
         return "portable"
-    found = all(f"#define __AVX512{isa}__ 1" in macros for isa in ("F", "VL", "BW"))
+    found = all(f"#define __{isa}__ 1" in macros for isa in ("AVX512F", "AVX512VL", "AVX512BW", "BMI2"))
     return "avx512" if found else "portable"
 
 

@@ -19,7 +19,8 @@
 // EDGS_PORTABLE_COMPOSITING is defined (the build's portable variant, used by the tests).
 #pragma once
 
-#if defined(__AVX512F__) && defined(__AVX512VL__) && defined(__AVX512BW__) && !defined(EDGS_PORTABLE_COMPOSITING)
+#if defined(__AVX512F__) && defined(__AVX512VL__) && defined(__AVX512BW__) && defined(__BMI2__) && \
+    !defined(EDGS_PORTABLE_COMPOSITING)
 #define EDGS_COMPOSITING_AVX512 1
 #include <immintrin.h>
 
@@ -136,6 +137,14 @@ template <int D> struct FwdChunk {
     int count[HALF_ROWS];
 };
 
+// The half rows (bit 2 r + h: tile row r, lanes 8 h ..) that the pixel box [bx0, bx1) x [by0, by1) touches.
+inline uint32_t box_halves(const TileBox& tb, int bx0, int bx1, int by0, int by1) {
+    const uint32_t halves = (bx0 - tb.tx0 < 8 ? 1u : 0u) | (bx1 - tb.tx0 > 8 ? 2u : 0u);
+    const int r0 = by0 - tb.ty0, r1 = by1 - tb.ty0;
+    const uint32_t rows = ((1u << r1) - 1u) & ~((1u << r0) - 1u);  // 0 <= r0 < r1 <= 16
+    return (uint32_t)_pdep_u32(rows, 0x55555555u) * halves;
+}
+
 // Prepares tile entries [i0, i1) (tile_list positions; `start` = the tile's first) for the open half rows.
 template <int D>
 inline void fwd_prepare(const RasterArgs<float>& a, const TileBox& tb, int64_t start, int64_t i0, int64_t i1,
@@ -149,6 +158,7 @@ inline void fwd_prepare(const RasterArgs<float>& a, const TileBox& tb, int64_t s
         const Splat<float>& sp = a.splats[a.tile_list[i]];
         int bx0, bx1, by0, by1;
         if (!splat_box(sp, tb.tx0, tb.tx1, tb.ty0, tb.ty1, bx0, bx1, by0, by1)) continue;
+        if (!(box_halves(tb, bx0, bx1, by0, by1) & halves_open)) continue;  // every pixel it covers has finished
         alignas(32) uint16_t spans[TILE];
         if (!row_span_masks(sp, tb, bx0, bx1, by0, by1, spans)) continue;
         // byte hr of spans is the lane mask of half row hr (little endian: row hr / 2, half hr % 2)
@@ -308,23 +318,26 @@ inline void bwd_vector(int r, int b, __mmask8 span, float dy, float cdy, float d
     const __m256 zero = _mm256_setzero_ps(), one = splat(1.0f);
     const __m256 alpha_min = splat((float)ALPHA_MIN), alpha_max = splat(0.999f);
     const int p = r + b;
+    __mmask8 ok = _mm256_mask_cmpgt_epi32_mask(span, _mm256_loadu_si256((const __m256i*)(last + p)), _mm256_set1_epi32(k));
+    if (!ok) return;  // every pixel of the vector stopped before this entry
     const __m256 sigma = _mm256_add_ps(_mm256_fmadd_ps(splat(dy), _mm256_loadu_ps(qb + b), _mm256_loadu_ps(qa + b)), splat(cdy));
     const __m256 ex = exp8(negate(sigma));
     const __m256 vis = _mm256_mul_ps(splat(op), ex);
     const __m256 alpha = _mm256_min_ps(vis, alpha_max);
-    __mmask8 ok = _mm256_mask_cmpgt_epi32_mask(span, _mm256_loadu_si256((const __m256i*)(last + p)), _mm256_set1_epi32(k));
     ok = _mm256_mask_cmp_ps_mask(ok, sigma, zero, _CMP_GE_OQ);
     ok = _mm256_mask_cmp_ps_mask(ok, alpha, alpha_min, _CMP_GE_OQ);
-    // (no early return for an empty mask: the branch would wait on the exp and often mispredict)
     const __m256 ra = _mm256_div_ps(one, _mm256_sub_ps(one, alpha));
     const __m256 t_front = _mm256_mul_ps(_mm256_loadu_ps(trans + p), ra);
     const __m256 w = _mm256_maskz_mul_ps(ok, alpha, t_front);
-    __m256 v_alpha = _mm256_mul_ps(_mm256_loadu_ps(tail + p), ra);
+    const __m256 tl = _mm256_loadu_ps(tail + p);
+    __m256 v_alpha;
     for (int d = 0; d < D; ++d) {
         const __m256 dc = _mm256_loadu_ps(dC + d * TILE_PIX + p);
         const __m256 bh = _mm256_loadu_ps(behind + d * TILE_PIX + p);
         const __m256 c = splat(col[d]);
-        v_alpha = _mm256_fmadd_ps(_mm256_fmsub_ps(c, t_front, _mm256_mul_ps(bh, ra)), dc, v_alpha);
+        const __m256 term = _mm256_fmsub_ps(c, t_front, _mm256_mul_ps(bh, ra));
+        // tail ra + sum_d term_d dC_d, contracted as gcc contracts the portable loop
+        v_alpha = d == 0 ? _mm256_fmadd_ps(tl, ra, _mm256_mul_ps(term, dc)) : _mm256_fmadd_ps(term, dc, v_alpha);
         _mm256_mask_storeu_ps(behind + d * TILE_PIX + p, ok, _mm256_fmadd_ps(c, w, bh));
     }
     _mm256_mask_storeu_ps(trans + p, ok, t_front);
