@@ -130,12 +130,26 @@ constexpr int HALF_ROWS = 2 * TILE;  // a tile row is two half rows of 8 pixels 
 // One chunk of a tile's entries as the forward's half-row passes read them.
 template <int D> struct FwdChunk {
     alignas(64) float qa[FWD_CHUNK][TILE], qb[FWD_CHUNK][TILE];
+    alignas(32) uint8_t span[FWD_CHUNK][HALF_ROWS];  // per entry: its lanes in each half row (0: not crossed)
     float my[FWD_CHUNK], cc[FWD_CHUNK], op[FWD_CHUNK], col[FWD_CHUNK][D];
     int32_t k1[FWD_CHUNK];
-    uint8_t entry[HALF_ROWS][FWD_CHUNK];  // per half row: the chunk entries crossing it, in depth order
-    __mmask8 span[HALF_ROWS][FWD_CHUNK];  // and their lanes there
-    int count[HALF_ROWS];
+    uint32_t entries[HALF_ROWS];  // per half row: bit n = chunk entry n crosses it (depth order = bit order)
 };
+
+// entries[hr] from the per-entry half-row masks halves[0..FWD_CHUNK) (a 32 x 32 bit transpose: the sign
+// bits of the masks shifted left by 31 - hr).
+inline void transpose_halves(const uint32_t* halves, uint32_t* entries) {
+    __m256i m[4];
+    for (int q = 0; q < 4; ++q) m[q] = _mm256_load_si256((const __m256i*)(halves + 8 * q));
+    for (int hr = HALF_ROWS - 1; hr >= 0; --hr) {
+        uint32_t word = 0;
+        for (int q = 0; q < 4; ++q) {
+            word |= (uint32_t)_mm256_movemask_ps(_mm256_castsi256_ps(m[q])) << (8 * q);
+            m[q] = _mm256_slli_epi32(m[q], 1);
+        }
+        entries[hr] = word;
+    }
+}
 
 // The half rows (bit 2 r + h: tile row r, lanes 8 h ..) that the pixel box [bx0, bx1) x [by0, by1) touches.
 inline uint32_t box_halves(const TileBox& tb, int bx0, int bx1, int by0, int by1) {
@@ -151,7 +165,7 @@ inline void fwd_prepare(const RasterArgs<float>& a, const TileBox& tb, int64_t s
                         int64_t end, uint32_t halves_open, FwdChunk<D>& ch) {
     for (int64_t i = i1; i < std::min(end, i1 + FWD_CHUNK); ++i)  // the next chunk's records, ahead of time
         _mm_prefetch((const char*)&a.splats[a.tile_list[i]], _MM_HINT_T0);
-    for (int h = 0; h < HALF_ROWS; ++h) ch.count[h] = 0;
+    alignas(32) uint32_t halves_of[FWD_CHUNK] = {};
     const __m256 lane_x0 = lane_centres(tb.tx0), lane_x1 = lane_centres(tb.tx0 + 8);
     int n = 0;
     for (int64_t i = i0; i < i1; ++i) {
@@ -163,13 +177,10 @@ inline void fwd_prepare(const RasterArgs<float>& a, const TileBox& tb, int64_t s
         if (!row_span_masks(sp, tb, bx0, bx1, by0, by1, spans)) continue;
         // byte hr of spans is the lane mask of half row hr (little endian: row hr / 2, half hr % 2)
         const __m256i span_bytes = _mm256_load_si256((const __m256i*)spans);
-        uint32_t halves = (uint32_t)_mm256_test_epi8_mask(span_bytes, span_bytes) & halves_open;
+        const uint32_t halves = (uint32_t)_mm256_test_epi8_mask(span_bytes, span_bytes) & halves_open;
         if (!halves) continue;
-        for (; halves; halves &= halves - 1) {
-            const int hr = __builtin_ctz(halves), m = ch.count[hr]++;
-            ch.entry[hr][m] = (uint8_t)n;
-            ch.span[hr][m] = ((const uint8_t*)spans)[hr];
-        }
+        halves_of[n] = halves;
+        _mm256_store_si256((__m256i*)ch.span[n], span_bytes);
         row_quadratic(sp.mx, sp.ca, sp.cb, lane_x0, ch.qa[n], ch.qb[n]);
         row_quadratic(sp.mx, sp.ca, sp.cb, lane_x1, ch.qa[n] + 8, ch.qb[n] + 8);
         ch.my[n] = sp.my;
@@ -179,6 +190,7 @@ inline void fwd_prepare(const RasterArgs<float>& a, const TileBox& tb, int64_t s
         ch.k1[n] = (int32_t)(i - start + 1);
         ++n;
     }
+    transpose_halves(halves_of, ch.entries);
 }
 
 // The state of one half row while a chunk is blended into it: transmittance (< 0 once finished), last
@@ -189,18 +201,18 @@ template <int D> struct HalfRow {
     __m256 acc[D];
 };
 
-// Blends entry m of half row hr's list into its state h (the per-pixel step of fwd_row in raster.cpp).
+// Blends chunk entry n into the state h of half row hr (the per-pixel step of fwd_row in raster.cpp).
 template <int D>
-inline void fwd_blend(const FwdChunk<D>& ch, int hr, int m, float y_centre, HalfRow<D>& h) {
+inline void fwd_blend(const FwdChunk<D>& ch, int hr, int n, float y_centre, HalfRow<D>& h) {
     const __m256 zero = _mm256_setzero_ps(), one = splat(1.0f);
-    const int n = ch.entry[hr][m], lane0 = 8 * (hr & 1);
+    const int lane0 = 8 * (hr & 1);
     const float dy = ch.my[n] - y_centre;
     const float cdy = 0.5f * ch.cc[n] * dy * dy;
     const __m256 sigma =
         _mm256_add_ps(_mm256_fmadd_ps(splat(dy), _mm256_load_ps(ch.qb[n] + lane0), _mm256_load_ps(ch.qa[n] + lane0)),
                       splat(cdy));
     const __m256 alpha = _mm256_min_ps(_mm256_mul_ps(splat(ch.op[n]), exp8(negate(sigma))), splat(0.999f));
-    __mmask8 ok = _mm256_mask_cmp_ps_mask(ch.span[hr][m], h.t, zero, _CMP_GT_OQ);
+    __mmask8 ok = _mm256_mask_cmp_ps_mask(ch.span[n][hr], h.t, zero, _CMP_GT_OQ);
     ok = _mm256_mask_cmp_ps_mask(ok, sigma, zero, _CMP_GE_OQ);
     ok = _mm256_mask_cmp_ps_mask(ok, alpha, splat((float)ALPHA_MIN), _CMP_GE_OQ);
     const __m256 next = _mm256_mul_ps(h.t, _mm256_sub_ps(one, alpha));
@@ -220,7 +232,8 @@ inline void fwd_half_rows(const FwdChunk<D>& ch, const int* hrs, int ty0, float*
                           uint32_t& halves_open) {
     HalfRow<D> h[G];
     float y_centre[G];
-    int common = FWD_CHUNK;
+    uint32_t left[G];  // the entries still to blend, one bit each
+    bool all_left = true;
 #pragma GCC unroll 4
     for (int g = 0; g < G; ++g) {
         const int o = 8 * hrs[g];
@@ -228,15 +241,19 @@ inline void fwd_half_rows(const FwdChunk<D>& ch, const int* hrs, int ty0, float*
         h[g].last = _mm256_load_si256((const __m256i*)(last + o));
         for (int d = 0; d < D; ++d) h[g].acc[d] = _mm256_load_ps(acc + d * TILE_PIX + o);
         y_centre[g] = (float)(ty0 + hrs[g] / 2) + 0.5f;
-        common = std::min(common, ch.count[hrs[g]]);
+        left[g] = ch.entries[hrs[g]];
     }
-    for (int m = 0; m < common; ++m) {
+    while (all_left) {
 #pragma GCC unroll 4
-        for (int g = 0; g < G; ++g) fwd_blend<D>(ch, hrs[g], m, y_centre[g], h[g]);
+        for (int g = 0; g < G; ++g) {
+            fwd_blend<D>(ch, hrs[g], __builtin_ctz(left[g]), y_centre[g], h[g]);
+            left[g] &= left[g] - 1;
+            all_left = all_left && left[g] != 0;
+        }
     }
 #pragma GCC unroll 4
     for (int g = 0; g < G; ++g) {
-        for (int m = common; m < ch.count[hrs[g]]; ++m) fwd_blend<D>(ch, hrs[g], m, y_centre[g], h[g]);
+        for (; left[g]; left[g] &= left[g] - 1) fwd_blend<D>(ch, hrs[g], __builtin_ctz(left[g]), y_centre[g], h[g]);
         const int o = 8 * hrs[g];
         _mm256_store_ps(trans + o, h[g].t);
         _mm256_store_si256((__m256i*)(last + o), h[g].last);
@@ -262,7 +279,7 @@ void fwd_tile(const RasterArgs<float>& a, const TileBox& tb, int64_t start, int6
         fwd_prepare<D>(a, tb, start, i0, std::min(end, i0 + FWD_CHUNK), end, halves_open, ch);
         int active[HALF_ROWS], n_active = 0;
         for (int hr = 0; hr < HALF_ROWS; ++hr)
-            if (ch.count[hr] > 0) active[n_active++] = hr;  // (closed half rows have no entries)
+            if (ch.entries[hr]) active[n_active++] = hr;  // (closed half rows have no entries)
         int g = 0;
         for (; g + 4 <= n_active; g += 4) fwd_half_rows<D, 4>(ch, active + g, tb.ty0, trans, last, acc, halves_open);
         switch (n_active - g) {
