@@ -77,7 +77,7 @@ inline void row_quadratic(float mx, float ca, float cb, __m256 lane_x, float* qa
 }
 
 // tile_row_spans of raster.cpp as lane masks: spans[r] = the lanes [x0 - tx0, x1 - tx0) of tile row r
-// (the same double-precision bounds, 8 rows per register); returns the rows with a nonempty span.
+// (the same bounds in float, 8 rows per register); returns the rows with a nonempty span.
 inline uint32_t row_span_masks(const Splat<float>& sp, const TileBox& tb, int bx0, int bx1, int by0, int by1,
                                uint16_t* spans) {
     if (!(sp.ca > 0)) {  // degenerate conic: the scalar version's whole box
@@ -90,37 +90,38 @@ inline uint32_t row_span_masks(const Splat<float>& sp, const TileBox& tb, int bx
         }
         return rows;
     }
-    const double a = sp.ca, b = sp.cb, c = sp.cc;
-    const __m256d k1 = _mm256_set1_pd(b * b - a * c), k2 = _mm256_set1_pd(2 * a * sp.limit), inv_a = _mm256_set1_pd(1 / a);
-    const __m256d base = _mm256_set1_pd((double)sp.mx - 0.5), minus_b = _mm256_set1_pd(-b);
-    const __m256d box0 = _mm256_set1_pd((double)bx0), box1 = _mm256_set1_pd((double)bx1), zero = _mm256_setzero_pd();
+    // In float (the portable version works in double): the spans keep a pixel of margin on each side
+    // beyond the ellipse of sigma <= limit, which itself lies outside alpha >= 1/255 by limit's margin,
+    // so float rounding (~1e-4 pixel here) cannot drop a pixel that passes the alpha test.
+    const float a = sp.ca, b = sp.cb, c = sp.cc;
+    const __m256 k1 = splat(b * b - a * c), k2 = splat(2 * a * (float)sp.limit), inv_a = splat(1 / a);
+    const __m256 base = splat(sp.mx - 0.5f), minus_b = splat(-b), zero = _mm256_setzero_ps();
+    const __m256 box0 = splat((float)bx0), box1 = splat((float)bx1);
     const int r0 = std::max(by0 - tb.ty0, 0), r1 = std::min(by1 - tb.ty0, TILE);
     const uint32_t in_box = r1 > r0 ? ((1u << r1) - 1u) & ~((1u << r0) - 1u) : 0u;
     uint32_t rows = 0;
-    for (int q = 0; q < TILE / 4; ++q) {  // rows 4q .. 4q + 3
-        if (!((in_box >> (4 * q)) & 0xFu)) continue;  // none in the box (sqrt is slow)
-        const __m128 y_centres = _mm_add_ps(_mm_cvtepi32_ps(_mm_add_epi32(_mm_set1_epi32(tb.ty0 + 4 * q), _mm_set_epi32(3, 2, 1, 0))),
-                                            _mm_set1_ps(0.5f));
-        const __m256d y = _mm256_cvtps_pd(_mm_sub_ps(_mm_set1_ps(sp.my), y_centres));
-        const __m256d disc = _mm256_fmadd_pd(_mm256_mul_pd(k1, y), y, k2);
-        const __mmask8 real = _mm256_cmp_pd_mask(disc, zero, _CMP_GE_OQ);
-        const __m256d sq = _mm256_sqrt_pd(_mm256_max_pd(disc, zero));
-        const __m256d lo = _mm256_sub_pd(_mm256_floor_pd(_mm256_fnmadd_pd(_mm256_fmadd_pd(minus_b, y, sq), inv_a, base)),
-                                         _mm256_set1_pd(1.0));
-        const __m256d hi = _mm256_add_pd(_mm256_floor_pd(_mm256_fnmadd_pd(_mm256_fmsub_pd(minus_b, y, sq), inv_a, base)),
-                                         _mm256_set1_pd(2.0));
-        const __m256d l = _mm256_max_pd(box0, _mm256_mask_mov_pd(_mm256_set1_pd(1e9), real, lo));
-        const __m256d u = _mm256_min_pd(box1, _mm256_mask_mov_pd(_mm256_set1_pd(-1e9), real, hi));
-        const __mmask8 nonempty = _mm256_cmp_pd_mask(u, l, _CMP_GT_OQ) & (__mmask8)((in_box >> (4 * q)) & 0xFu);
-        const __m128i tx0 = _mm_set1_epi32(tb.tx0), ones = _mm_set1_epi32(1);
-        const __m128i lo_lane = _mm_sub_epi32(_mm256_cvttpd_epi32(l), tx0), hi_lane = _mm_sub_epi32(_mm256_cvttpd_epi32(u), tx0);
-        const __m128i masks = _mm_maskz_andnot_epi32(nonempty, _mm_sub_epi32(_mm_sllv_epi32(ones, lo_lane), ones),
-                                                     _mm_sub_epi32(_mm_sllv_epi32(ones, hi_lane), ones));
-        _mm_storel_epi64((__m128i*)(spans + 4 * q), _mm_cvtepi32_epi16(masks));
-        rows |= (uint32_t)nonempty << (4 * q);
+    for (int q = 0; q < TILE / 8; ++q) {  // rows 8q .. 8q + 7
+        const __mmask8 in_rows = (__mmask8)(in_box >> (8 * q));
+        if (!in_rows) {
+            _mm_store_si128((__m128i*)(spans + 8 * q), _mm_setzero_si128());
+            continue;
+        }
+        const __m256 y = _mm256_sub_ps(splat(sp.my), lane_centres(tb.ty0 + 8 * q));
+        const __m256 disc = _mm256_fmadd_ps(_mm256_mul_ps(k1, y), y, k2);
+        const __mmask8 real = _mm256_cmp_ps_mask(disc, zero, _CMP_GE_OQ);
+        const __m256 sq = _mm256_sqrt_ps(_mm256_max_ps(disc, zero));
+        const __m256 lo = _mm256_sub_ps(_mm256_floor_ps(_mm256_fnmadd_ps(_mm256_fmadd_ps(minus_b, y, sq), inv_a, base)), splat(1.0f));
+        const __m256 hi = _mm256_add_ps(_mm256_floor_ps(_mm256_fnmadd_ps(_mm256_fmsub_ps(minus_b, y, sq), inv_a, base)), splat(2.0f));
+        const __m256 l = _mm256_max_ps(box0, _mm256_mask_mov_ps(splat(1e9f), real, lo));
+        const __m256 u = _mm256_min_ps(box1, _mm256_mask_mov_ps(splat(-1e9f), real, hi));
+        const __mmask8 nonempty = _mm256_cmp_ps_mask(u, l, _CMP_GT_OQ) & in_rows;
+        const __m256i tx0 = _mm256_set1_epi32(tb.tx0), ones = _mm256_set1_epi32(1);
+        const __m256i lo_lane = _mm256_sub_epi32(_mm256_cvttps_epi32(l), tx0), hi_lane = _mm256_sub_epi32(_mm256_cvttps_epi32(u), tx0);
+        const __m256i masks = _mm256_maskz_andnot_epi32(nonempty, _mm256_sub_epi32(_mm256_sllv_epi32(ones, lo_lane), ones),
+                                                        _mm256_sub_epi32(_mm256_sllv_epi32(ones, hi_lane), ones));
+        _mm_store_si128((__m128i*)(spans + 8 * q), _mm256_cvtepi32_epi16(masks));
+        rows |= (uint32_t)nonempty << (8 * q);
     }
-    for (int q = 0; q < TILE / 4; ++q)
-        if (!((in_box >> (4 * q)) & 0xFu)) std::memset(spans + 4 * q, 0, 4 * sizeof(uint16_t));
     return rows;
 }
 
