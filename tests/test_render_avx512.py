@@ -56,7 +56,8 @@ def splats(n, width, height, seed, channels=3, log_scale=(math.log(0.5), math.lo
 def composite(scene, width, height, background, weights_seed=3):
     """Outputs and the gradients of a fixed random linear loss w.r.t. means2d, conics, colours, opacities."""
     leaves = {k: scene[k].clone().requires_grad_(True) for k in ("means2d", "conics", "colors", "opacities")}
-    bg = None if background is None else torch.full((1, scene["colors"].shape[-1]), background)
+    C, D = scene["colors"].shape[0], scene["colors"].shape[-1]
+    bg = None if background is None else torch.full((C, D), background)
     colors, alphas = cpu.composite(leaves["means2d"], leaves["conics"], leaves["colors"], leaves["opacities"],
                                    scene["depths"], scene["radii"], width, height, backgrounds=bg)
     g = torch.Generator().manual_seed(weights_seed)
@@ -67,8 +68,13 @@ def composite(scene, width, height, background, weights_seed=3):
 
 def brute_force(scene, width, height, background):
     """Per-pixel front-to-back blending in float64 over every splat (the rasteriser's rules: skip sigma < 0
-    and alpha < 1/255, alpha <= 0.999, stop before the splat that takes T to <= 1e-4)."""
-    s = {k: v[0].double() for k, v in scene.items()}
+    and alpha < 1/255, alpha <= 0.999, stop before the splat that takes T to <= 1e-4), camera by camera."""
+    outs = [brute_force_camera({k: v[c].double() for k, v in scene.items()}, width, height, background)
+            for c in range(scene["colors"].shape[0])]
+    return torch.cat([o[0] for o in outs]), torch.cat([o[1] for o in outs])
+
+
+def brute_force_camera(s, width, height, background):
     ys, xs = torch.meshgrid(torch.arange(height, dtype=torch.float64) + 0.5, torch.arange(width, dtype=torch.float64) + 0.5,
                             indexing="ij")
     T = torch.ones(height, width, dtype=torch.float64)
@@ -112,6 +118,9 @@ def edge_scenes():
     k = torch.arange(len(centres)) % 9 - 4
     near["opacities"] = torch.where(k == 4, torch.tensor(0.9995), (ALPHA_MIN * (1 + k * 2.0**-22)).float())[None].float()
     out.append(("alpha_thresholds", near, 32, 32, 0.1))
+    # two cameras (the tiles of the second one after the first one's)
+    two = [splats(500, 50, 30, seed=s) for s in (13, 14)]
+    out.append(("two_cameras", {k: torch.cat([two[0][k], two[1][k]]) for k in two[0]}, 50, 30, 0.6))
     # the right tiles have no entries; one splat has zero radii (not visible)
     sparse = splats(120, 96, 40, seed=8, centres=torch.rand(120, 2, generator=torch.Generator().manual_seed(9)) * torch.tensor([20.0, 40.0]))
     sparse["radii"][0, 0] = 0

@@ -62,7 +62,7 @@ inline __m256 negate(__m256 x) { return _mm256_xor_ps(x, splat(-0.0f)); }
 // Lanes [lo, hi) of a row (0 <= lo < hi <= 16).
 inline __mmask16 span_mask(int lo, int hi) { return (__mmask16)(((1u << hi) - 1u) & ~((1u << lo) - 1u)); }
 
-// Pixel centres x + 0.5 of the 8 columns from pixel x0 (as lane_x of raster.cpp).
+// Pixel centres x + 0.5 of the 8 columns (or rows) from pixel x0 (as lane_x of raster.cpp).
 inline __m256 lane_centres(int x0) {
     const __m256i j = _mm256_set_epi32(7, 6, 5, 4, 3, 2, 1, 0);
     return _mm256_add_ps(_mm256_cvtepi32_ps(_mm256_add_epi32(_mm256_set1_epi32(x0), j)), splat(0.5f));

@@ -3,6 +3,7 @@
 // contiguous buffers; every function exists for float (_f32) and double (_f64).
 // Parallel over Gaussians or tiles with OpenMP; no atomics: each output element is
 // written by exactly one thread in a fixed order, so results are bit-identical on repeat.
+// The float compositing loops have AVX-512 versions (composite_avx512.h) where the CPU has it.
 #include <omp.h>
 
 #include <algorithm>
