@@ -210,3 +210,29 @@ def test_knn_scales_match_a_brute_force_reference():
     np.testing.assert_array_equal(knn_scales(pts[:1]), [0.01])
     two = knn_scales(np.array([[0.0, 0, 0], [3.0, 4.0, 0]]))
     np.testing.assert_allclose(two, [5.0, 5.0])
+
+
+def test_edgs_trains_colours_at_its_scaled_rates_and_the_others_at_3dgs_rates():
+    """strategy.edgs.sh_lr_scale multiplies sh0/shN learning rates of EDGS runs only (1.0: the 3DGS rates)."""
+    import pytest
+    import torch
+
+    from edgs.errors import EdgsError
+    from edgs.train.config import TrainConfig, merge
+    from edgs.train.rendering import PARAM_NAMES
+    from edgs.train.state import build_optimizers
+
+    base = TrainConfig()
+    params = torch.nn.ParameterDict({name: torch.nn.Parameter(torch.zeros(4, 3)) for name in PARAM_NAMES})
+
+    def lrs(cfg):
+        return {k: o.param_groups[0]["lr"] for k, o in build_optimizers(params, cfg.strategy_optim(), 1.0).items()}
+
+    edgs = lrs(merge(base, {"strategy": {"name": "edgs"}}))
+    gs = lrs(merge(base, {"strategy": {"name": "3dgs"}}))
+    paper = lrs(merge(base, {"strategy": {"name": "edgs", "edgs": {"sh_lr_scale": 1.0}}}))
+    assert edgs["sh0"] == pytest.approx(4 * 2.5e-3) and edgs["shN"] == pytest.approx(4 * 2.5e-3 / 20)
+    assert gs["sh0"] == paper["sh0"] == 2.5e-3 and gs["shN"] == paper["shN"] == 2.5e-3 / 20
+    assert all(edgs[k] == gs[k] for k in PARAM_NAMES if k not in ("sh0", "shN"))
+    with pytest.raises(EdgsError, match="sh_lr_scale"):
+        merge(base, {"strategy": {"edgs": {"sh_lr_scale": 0.0}}}).strategy_optim()

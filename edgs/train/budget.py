@@ -147,7 +147,7 @@ def probe_step_seconds(trainer, steps: int = PROBE_STEPS) -> float:
         t0 = time.perf_counter()
         trainer.train_step(step)
         times.append(time.perf_counter() - t0)
-    trainer.state = TrainState.from_payload(snapshot, trainer.device, trainer.config.optim, trainer.extent)
+    trainer.state = TrainState.from_payload(snapshot, trainer.device, trainer.config.strategy_optim(), trainer.extent)
     trainer.timer.seconds = timer
     trainer.timer.seconds["budget probe"] = sum(times)
     return statistics.median(times[1:])

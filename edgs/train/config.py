@@ -63,6 +63,10 @@ class EdgsScheduleConfig:
     `prune_opacity`; every `opacity_decay_every` steps until `opacity_decay_until` subtract
     `opacity_decay` from every opacity logit; for the first `means_lr_cap_until` steps the
     position LR is capped at its value at that step. Set a step value to 0 to switch a rule off.
+    `sh_lr_scale` multiplies the colour learning rates (optim.sh0_lr, optim.shN_lr) of EDGS runs: without
+    densification the initial colours and fitted SH bands are corrected by the optimiser alone (not in
+    the paper, which keeps the 3DGS rates: 1.0; 4.0 measured +0.10 to +0.65 dB at 2000 steps on fern,
+    dtu_scan24 and lego, docs/results.md).
     """
 
     prune_opacity: float = 0.005
@@ -72,6 +76,7 @@ class EdgsScheduleConfig:
     opacity_decay_every: int = 10
     opacity_decay_until: int = 15_000
     means_lr_cap_until: int = 8_000
+    sh_lr_scale: float = 4.0
 
 
 @dataclass
@@ -197,6 +202,15 @@ class TrainConfig:
     loss: LossConfig = field(default_factory=LossConfig)
     strategy: StrategyConfig = field(default_factory=StrategyConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
+
+    def strategy_optim(self) -> OptimConfig:
+        """The learning rates the run trains with: `optim`, with EDGS's colour rates x strategy.edgs.sh_lr_scale."""
+        scale = self.strategy.edgs.sh_lr_scale
+        if not scale > 0:
+            raise EdgsError(f"config: strategy.edgs.sh_lr_scale must be > 0, got {scale}")
+        if self.strategy.name != "edgs" or scale == 1.0:
+            return self.optim
+        return dataclasses.replace(self.optim, sh0_lr=self.optim.sh0_lr * scale, shN_lr=self.optim.shN_lr * scale)
 
     def scaled_step(self, reference_step: int) -> int:
         """A step threshold from the authors' 30k schedule, scaled when `scale_schedule`."""

@@ -99,7 +99,7 @@ class Trainer:
         self.background = torch.as_tensor(self.background_rgb, device=self.device)
         self.strategy = self._build_strategy()
         resumed = parallel.broadcast(self._start(resume) if parallel.is_main else None)
-        self.state = parallel.share_state(self.state, self.device, cfg.optim, self.extent)
+        self.state = parallel.share_state(self.state, self.device, cfg.strategy_optim(), self.extent)
         self.levels = LevelImages(self.train_images, [self.scene.cameras[i] for i in self.scene.train_ids])
         self.resolution = ResolutionSchedule(tuple(cfg.coarse_levels), cfg.coarse_fraction)
         if cfg.time_budget and not resumed:
@@ -117,7 +117,7 @@ class Trainer:
             self.state = self._initial_state()
             return False
         data = load_checkpoint(checkpoint, map_location=self.device)
-        self.state = TrainState.from_payload(data, self.device, self.config.optim, self.extent)
+        self.state = TrainState.from_payload(data, self.device, self.config.strategy_optim(), self.extent)
         self.log(f"resumed from {checkpoint} at step {self.step}")
         return True
 
@@ -162,7 +162,7 @@ class Trainer:
                 gaussians, init_info = initial_gaussians(cfg, self.scene, self.world_scene, self.progress)
         init_seconds = time.perf_counter() - t0
         params = gaussians_to_params(pad_sh(gaussians, cfg.sh_degree), self.device)
-        state = TrainState(params=params, optimizers=build_optimizers(params, cfg.optim, self.extent),
+        state = TrainState(params=params, optimizers=build_optimizers(params, cfg.strategy_optim(), self.extent),
                            strategy_state=self.strategy.initialize_state(scene_scale=self.extent),
                            order_rng=np.random.default_rng(cfg.seed), init_seconds=init_seconds,
                            initial_count=len(gaussians), init_info=init_info)
