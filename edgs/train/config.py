@@ -63,6 +63,8 @@ class EdgsScheduleConfig:
     `prune_opacity`; every `opacity_decay_every` steps until `opacity_decay_until` subtract
     `opacity_decay` from every opacity logit; for the first `means_lr_cap_until` steps the
     position LR is capped at its value at that step. Set a step value to 0 to switch a rule off.
+    `compact_every` > 1 prunes lazily (edgs.train.inert): the same run bit for bit, without copying every
+    parameter and Adam moment at each prune; 1 copies them at once (eager).
     """
 
     prune_opacity: float = 0.005
@@ -72,6 +74,7 @@ class EdgsScheduleConfig:
     opacity_decay_every: int = 10
     opacity_decay_until: int = 15_000
     means_lr_cap_until: int = 8_000
+    compact_every: int = 1  # lazy pruning: pruned Gaussians stay as inert rows for up to this many steps
 
 
 @dataclass

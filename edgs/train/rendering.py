@@ -8,6 +8,7 @@ import torch
 
 from edgs.gaussians import Gaussians, num_sh_bases
 from edgs.scene.cameras import Camera
+from edgs.train.inert import opacities_of
 
 PARAM_NAMES = ("means", "quats", "scales", "opacities", "sh0", "shN")
 
@@ -61,7 +62,7 @@ def render(params: Mapping[str, torch.Tensor], camera: Camera, sh_degree: int, b
         means=params["means"],
         quats=params["quats"],
         scales=torch.exp(params["scales"]),
-        opacities=torch.sigmoid(params["opacities"]),
+        opacities=opacities_of(params["opacities"]),  # torch.sigmoid; with inert rows as if compacted
         colors=colors,
         viewmats=viewmats,
         Ks=Ks,

@@ -19,6 +19,7 @@ import torch
 
 from edgs.errors import EdgsError
 from edgs.train import schedules
+from edgs.train.inert import adam_step
 from edgs.train.losses import photometric_loss
 from edgs.train.rendering import render
 
@@ -109,9 +110,7 @@ def train_step(trainer, step: int) -> dict:
     if parallel.active and not math.isfinite(scalars["loss"]):
         raise trainer.diverged(step, "loss")
     with timer("optimizer"):
-        for optimizer in state.optimizers.values():
-            optimizer.step()
-            optimizer.zero_grad(set_to_none=True)
+        adam_step(state.optimizers, params)  # step() and zero_grad(set_to_none=True); with inert rows as if compacted
     with timer("strategy"):
         strategy.step_post_backward(params, state.optimizers, state.strategy_state, step, info, lr=lr)
     mse = scalars.pop("mse")

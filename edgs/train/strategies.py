@@ -24,6 +24,7 @@ from gsplat.strategy import DefaultStrategy, MCMCStrategy
 
 from edgs.errors import EdgsError
 from edgs.rotations import quat_to_rotmat
+from edgs.train import inert
 from edgs.train.config import TrainConfig
 
 Params = torch.nn.ParameterDict
@@ -204,6 +205,10 @@ class TrainerHooks:
         self.scale_reg = scale_default if loss.scale_reg is None else loss.scale_reg
         return self
 
+    def compact(self, params: Params, optimizers: dict, state: dict) -> None:
+        """Bring the parameters to the form the trainer reads (evaluation, checkpoints, export); only
+        EdgsStrategy's lazy pruning leaves anything to do."""
+
     def regularisation(self, params: Params) -> torch.Tensor | float:
         """opacity_reg * mean(sigmoid(opacity logits)) + scale_reg * mean(exp(log scales)); 0.0 when both are off."""
         total = 0.0
@@ -218,23 +223,33 @@ class EdgsStrategy(TrainerHooks):
     """EDGS without densification: prune opacity < threshold, decay the opacity logits.
 
     Gaussian count only ever shrinks. Step thresholds come from the (possibly scaled) config.
+    Pruning is lazy (edgs.train.inert): a pruned Gaussian is made inert at once and the arrays are compacted
+    every `compact_every` steps, at the end of the pruning window and whenever the trainer reads the
+    Gaussians (`compact`), with the results of eager pruning bit for bit; compact_every 1 prunes eagerly.
     """
 
-    def __init__(self, prune_opacity, prune_every, prune_until, decay, decay_every, decay_until):
+    def __init__(self, prune_opacity, prune_every, prune_until, decay, decay_every, decay_until, compact_every=1):
         self.prune_opacity = prune_opacity
         self.prune_every = prune_every
         self.prune_until = prune_until
         self.decay = decay
         self.decay_every = decay_every
         self.decay_until = decay_until
+        self.compact_every = compact_every
 
     @classmethod
     def from_config(cls, config: TrainConfig) -> "EdgsStrategy":
         e, s = config.strategy.edgs, config.scaled_step
         strategy = cls(e.prune_opacity, e.prune_every, s(e.prune_until), e.opacity_decay,
-                       e.opacity_decay_every, s(e.opacity_decay_until))
+                       e.opacity_decay_every, s(e.opacity_decay_until), e.compact_every)
         strategy.means_lr_cap_until = s(e.means_lr_cap_until)
         return strategy.set_regularisers(config)
+
+    def lazy(self, params) -> bool:
+        """Prune lazily? Not with a regulariser (its mean over all rows would count the inert ones), under
+        torchrun (its gradient exchange was not checked for this) or on CUDA (gsplat's kernels)."""
+        return (self.compact_every > 1 and self.opacity_reg == 0 and self.scale_reg == 0
+                and self.share_statistics is None and not params["means"].is_cuda)
 
     def initialize_state(self, scene_scale: float = 1.0) -> dict[str, Any]:
         return {"pruned": 0}
@@ -248,12 +263,31 @@ class EdgsStrategy(TrainerHooks):
     @torch.no_grad()
     def step_post_backward(self, params, optimizers, state, step, info, **_ignored) -> None:
         if self.prune_every > 0 and step < self.prune_until and step % self.prune_every == 0:
-            low = torch.sigmoid(params["opacities"]) < self.prune_opacity
-            if bool(low.all()):  # never delete the whole model
-                low[torch.argmax(params["opacities"])] = False
-            state["pruned"] += remove_gaussians(params, optimizers, low)
+            state["pruned"] += self._prune(params, optimizers)
         if self.decay_every > 0 and step < self.decay_until and step % self.decay_every == 0 and step > 0:
-            params["opacities"].sub_(self.decay)
+            params["opacities"].sub_(self.decay)  # an inert logit stays INERT_LOGIT (far below its spacing)
+        if (step + 1) % max(1, self.compact_every) == 0 or step + 1 >= self.prune_until:
+            self.compact(params, optimizers, state)
+
+    def _prune(self, params, optimizers) -> int:
+        """Prune the live Gaussians under the opacity threshold (lazily: made inert); returns how many."""
+        live = inert.live_rows(params)
+        logits = params["opacities"] if live is None else params["opacities"].index_select(0, live)
+        low = torch.sigmoid(logits) < self.prune_opacity  # on the live rows: eager pruning's array
+        if bool(low.all()):  # never delete the whole model
+            low[torch.argmax(logits)] = False
+        if not self.lazy(params):
+            return remove_gaussians(params, optimizers, low)
+        rows = torch.nonzero(low).squeeze(1)
+        inert.make_inert(params, rows if live is None else live.index_select(0, rows))
+        return int(rows.numel())
+
+    @torch.no_grad()
+    def compact(self, params, optimizers, state) -> None:
+        """Remove the inert Gaussians' rows from the parameters and Adam moments (see the class docstring)."""
+        live = inert.live_rows(params)
+        if live is not None:
+            remove_gaussians(params, optimizers, params["opacities"].detach() == inert.INERT_LOGIT)
 
 
 class DefaultStrategy3DGS(DefaultStrategy, TrainerHooks):

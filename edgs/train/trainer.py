@@ -29,6 +29,7 @@ from edgs.timing import StageTimer
 from edgs.train import outputs, schedules
 from edgs.train.config import TrainConfig, save_config, to_dict
 from edgs.train.distributed import DataParallel
+from edgs.train.inert import count_live
 from edgs.train.initial import from_world, initial_gaussians, pad_sh, seed_everything
 from edgs.train.rendering import gaussians_to_params, params_to_gaussians
 from edgs.train.resolution import LevelImages, ResolutionSchedule
@@ -73,7 +74,17 @@ class Trainer:
     # the parts of the state that callers read
     @property
     def params(self) -> torch.nn.ParameterDict:
+        """The Gaussians, compacted first (no inert rows of lazy pruning: what eager pruning would hold)."""
+        self.compact()
         return self.state.params
+
+    def compact(self) -> None:
+        """Remove the rows lazy pruning left inert (edgs.train.inert); results are unchanged."""
+        self.strategy.compact(self.state.params, self.state.optimizers, self.state.strategy_state)
+
+    def num_gaussians(self) -> int:
+        """Gaussians in the model (inert rows not counted), without compacting."""
+        return count_live(self.state.params)
 
     @property
     def step(self) -> int:
@@ -196,7 +207,7 @@ class Trainer:
         return train_step(self, step)
 
     def params_finite(self) -> bool:
-        return all(bool(torch.isfinite(p).all()) for p in self.params.values())
+        return all(bool(torch.isfinite(p).all()) for p in self.state.params.values())  # inert rows are finite
 
     def diverged(self, step: int, what: str) -> TrainingDiverged:
         """The error of a non-finite `what` ("loss", "parameters") at `step`, naming the last good checkpoint."""
@@ -240,6 +251,7 @@ class Trainer:
     def checkpoint(self) -> Path | None:
         """Write checkpoints/ckpt_<step>.pt and drop older ones beyond config.keep_checkpoints (rank 0 only;
         under torchrun every rank first checks that the Gaussians are the same on all ranks)."""
+        self.compact()
         if not self.params_finite():
             raise self.diverged(self.step, "parameters")
         self.parallel.assert_identical(self.params, self.step)
@@ -317,7 +329,7 @@ class Trainer:
         if step % max(1, cfg.log_every) == 0 and not self.params_finite():
             raise self.diverged(step, "parameters")
         if self.parallel.checks_at(step):
-            self.parallel.assert_identical(self.params, step)
+            self.parallel.assert_identical(self.state.params, step)
         if step in eval_steps:
             row = self._record(step)
             if bar is not None and row["psnr"] is not None:
@@ -328,7 +340,7 @@ class Trainer:
         if bar is not None:
             bar.update(1)
             if step % max(1, cfg.log_every) == 0:
-                bar.set_postfix(loss=f"{stats['loss']:.4f}", psnr=f"{stats['psnr']:.2f}", n=len(self.params["means"]),
+                bar.set_postfix(loss=f"{stats['loss']:.4f}", psnr=f"{stats['psnr']:.2f}", n=self.num_gaussians(),
                                 run_eta=self._pace.eta())
 
     def _interrupt(self, bar) -> None:
