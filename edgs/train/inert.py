@@ -25,6 +25,7 @@ import torch
 
 INERT_LOGIT = -1e30  # opacity logit of an inert Gaussian (finite: the trainer's finiteness checks stay as they are)
 ADAM_BLOCK = 16  # torch's fused CPU Adam steps 16-float units (a cache line); its SIMD width divides 16
+FIND = "find"  # as `live` argument: look the inert rows up (else: live_rows' answer, taken once per step)
 
 
 def live_rows(params) -> torch.Tensor | None:
@@ -66,19 +67,23 @@ class _LiveSigmoid(torch.autograd.Function):
         return out, None
 
 
-def opacities_of(logits: torch.Tensor) -> torch.Tensor:
+def opacities_of(logits: torch.Tensor, live=FIND) -> torch.Tensor:
     """Opacities (N,) in [0, 1] of opacity logits (N,): torch.sigmoid, or while Gaussians are inert the same
-    values the compacted array would give, with 0 at the inert rows (differentiable in `logits`)."""
+    values the compacted array would give, with 0 at the inert rows (differentiable in `logits`).
+    live: live_rows' answer for these logits, or FIND."""
     if logits.is_cuda:
         return torch.sigmoid(logits)
-    live = live_rows({"opacities": logits})
+    if live is FIND:
+        live = live_rows({"opacities": logits})
     return torch.sigmoid(logits) if live is None else _LiveSigmoid.apply(logits, live)
 
 
-def adam_step(optimizers: dict, params) -> None:
+def adam_step(optimizers: dict, params, live=FIND) -> None:
     """Step every optimiser and clear its gradients (set to None), as eager pruning's arrays would be stepped
-    (module docstring); without inert rows or on non-fused Adam a plain `step()`."""
-    live = live_rows(params)
+    (module docstring); without inert rows or on non-fused Adam a plain `step()`. live: live_rows(params)
+    before the step, or FIND."""
+    if live is FIND:
+        live = live_rows(params)
     for optimizer in optimizers.values():
         tail = None if live is None else _eager_tail(optimizer, live)
         optimizer.step()

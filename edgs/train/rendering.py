@@ -8,7 +8,7 @@ import torch
 
 from edgs.gaussians import Gaussians, num_sh_bases
 from edgs.scene.cameras import Camera
-from edgs.train.inert import opacities_of
+from edgs.train.inert import FIND, opacities_of
 
 PARAM_NAMES = ("means", "quats", "scales", "opacities", "sh0", "shN")
 
@@ -42,12 +42,13 @@ def camera_tensors(cameras: list[Camera], device) -> tuple[torch.Tensor, torch.T
 
 
 def render(params: Mapping[str, torch.Tensor], camera: Camera, sh_degree: int, background: torch.Tensor,
-           absgrad: bool = False):
+           absgrad: bool = False, live=FIND):
     """Render one camera: returns (rgb (H,W,3), alpha (H,W,1), info) with gsplat's info fields.
 
     params: tensors named as in PARAM_NAMES (raw: log scales, opacity logits).
     background: (3,) RGB in [0, 1].
     absgrad: also fill info["means2d"].absgrad (DefaultStrategy with absgrad=True).
+    live: edgs.train.inert.live_rows(params) when the caller has it (lazy pruning's inert rows), else FIND.
     """
     from edgs.render import rasterize
 
@@ -62,7 +63,7 @@ def render(params: Mapping[str, torch.Tensor], camera: Camera, sh_degree: int, b
         means=params["means"],
         quats=params["quats"],
         scales=torch.exp(params["scales"]),
-        opacities=opacities_of(params["opacities"]),  # torch.sigmoid; with inert rows as if compacted
+        opacities=opacities_of(params["opacities"], live),  # torch.sigmoid; with inert rows as if compacted
         colors=colors,
         viewmats=viewmats,
         Ks=Ks,

@@ -19,7 +19,7 @@ import torch
 
 from edgs.errors import EdgsError
 from edgs.train import schedules
-from edgs.train.inert import adam_step
+from edgs.train.inert import FIND, adam_step, live_rows
 from edgs.train.losses import photometric_loss
 from edgs.train.rendering import render
 
@@ -37,12 +37,13 @@ def batch_backgrounds(config, fixed: torch.Tensor, count: int, parallel, device)
     return fixed.reshape(1, 3).repeat(count, 1)
 
 
-def render_batch(params, cameras: list, sh_degree: int, backgrounds: torch.Tensor, absgrad: bool = False):
+def render_batch(params, cameras: list, sh_degree: int, backgrounds: torch.Tensor, absgrad: bool = False, live=FIND):
     """Render each camera by its own call: (images, infos), lists of (H, W, 3) renders and their gsplat info
-    dicts, every info saying n_cameras = len(cameras). backgrounds: (len(cameras), 3) RGB in [0, 1]."""
+    dicts, every info saying n_cameras = len(cameras). backgrounds: (len(cameras), 3) RGB in [0, 1].
+    live: edgs.train.inert.live_rows(params), or FIND."""
     images, infos = [], []
     for camera, background in zip(cameras, backgrounds):
-        image, _, info = render(params, camera, sh_degree, background, absgrad)
+        image, _, info = render(params, camera, sh_degree, background, absgrad, live)
         info["n_cameras"] = len(cameras)  # the views the loss averages over (gsplat's gradient normalisation)
         images.append(image)
         infos.append(info)
@@ -91,8 +92,9 @@ def train_step(trainer, step: int) -> dict:
     for group in state.optimizers["means"].param_groups:
         group["lr"] = lr
     backgrounds = batch_backgrounds(cfg, trainer.background, len(views), parallel, trainer.device)
+    live = live_rows(params)  # None, or the rows that lazy pruning has not made inert (edgs.train.inert)
     with timer("forward"):
-        images, infos = render_batch(params, cameras, sh_degree, backgrounds, strategy.absgrad)
+        images, infos = render_batch(params, cameras, sh_degree, backgrounds, strategy.absgrad, live)
         info = infos[0] if len(infos) == 1 else infos  # the strategies take one render's info or a batch's list
         strategy.step_pre_backward(params, state.optimizers, state.strategy_state, step, info)
         photometric, parts = batch_loss(images, targets, cfg.loss.ssim_lambda, cfg.loss.fused_ssim)
@@ -110,8 +112,8 @@ def train_step(trainer, step: int) -> dict:
     if parallel.active and not math.isfinite(scalars["loss"]):
         raise trainer.diverged(step, "loss")
     with timer("optimizer"):
-        adam_step(state.optimizers, params)  # step() and zero_grad(set_to_none=True); with inert rows as if compacted
+        adam_step(state.optimizers, params, live)  # step() and zero_grad(set_to_none=True), as if compacted
     with timer("strategy"):
-        strategy.step_post_backward(params, state.optimizers, state.strategy_state, step, info, lr=lr)
+        strategy.step_post_backward(params, state.optimizers, state.strategy_state, step, info, lr=lr, live=live)
     mse = scalars.pop("mse")
     return {"loss": scalars.pop("loss"), "psnr": 10 * math.log10(1 / max(mse, 1e-12)), **scalars}

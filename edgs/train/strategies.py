@@ -261,17 +261,18 @@ class EdgsStrategy(TrainerHooks):
         pass
 
     @torch.no_grad()
-    def step_post_backward(self, params, optimizers, state, step, info, **_ignored) -> None:
+    def step_post_backward(self, params, optimizers, state, step, info, live=inert.FIND, **_ignored) -> None:
+        """Prune, decay, compact when due; live: edgs.train.inert.live_rows(params), or FIND."""
         if self.prune_every > 0 and step < self.prune_until and step % self.prune_every == 0:
-            state["pruned"] += self._prune(params, optimizers)
+            state["pruned"] += self._prune(params, optimizers, live)
         if self.decay_every > 0 and step < self.decay_until and step % self.decay_every == 0 and step > 0:
             params["opacities"].sub_(self.decay)  # an inert logit stays INERT_LOGIT (far below its spacing)
-        if (step + 1) % max(1, self.compact_every) == 0 or step + 1 >= self.prune_until:
+        if (step + 1) % max(1, self.compact_every) == 0 or step + 1 == self.prune_until:
             self.compact(params, optimizers, state)
 
-    def _prune(self, params, optimizers) -> int:
+    def _prune(self, params, optimizers, live) -> int:
         """Prune the live Gaussians under the opacity threshold (lazily: made inert); returns how many."""
-        live = inert.live_rows(params)
+        live = inert.live_rows(params) if live is inert.FIND else live
         logits = params["opacities"] if live is None else params["opacities"].index_select(0, live)
         low = torch.sigmoid(logits) < self.prune_opacity  # on the live rows: eager pruning's array
         if bool(low.all()):  # never delete the whole model

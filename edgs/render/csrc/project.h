@@ -141,6 +141,8 @@ template <typename T>
 inline void project_one(const Camera<T>& cam, const T* mean, const T* quat, const T* scale, T opacity, T eps2d,
                         T near_plane, T far_plane, T radius_clip, bool antialiased, Projected<T>& o) {
     o.visible = false;
+    // opac_eff = opacity * comp with comp <= 1 is then below ALPHA_MIN too (e.g. lazy pruning's inert rows)
+    if (!(opacity >= (T)ALPHA_MIN)) return;
     for (int i = 0; i < 3; ++i) o.p[i] = cam.R[i][0] * mean[0] + cam.R[i][1] * mean[1] + cam.R[i][2] * mean[2] + cam.t[i];
     T z = o.p[2];
     if (!(z >= near_plane && z <= far_plane)) return;
