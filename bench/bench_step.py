@@ -15,8 +15,14 @@ peak RSS.
 --threads N (with or without --baseline): the second worker runs this tree with N torch and kernel
 threads (torch.set_num_threads, EDGS_NUM_THREADS), for thread scaling in the same alternating way.
 
---at STEP: the schedule step the timed steps pretend to be at (30k-step schedule: SH degree, learning
-rate, the EDGS per-step prune before 15k); 3DGS / MCMC refinement is off, as in bench/profile_step.py.
+--at STEP: the schedule step the timed steps pretend to be at (of a --schedule-steps schedule, default the
+30k one: SH degree, learning rate, the EDGS per-step prune before half of it); 3DGS / MCMC refinement is off,
+as in bench/profile_step.py. --schedule-steps 2000 --at 500: inside a 2000-step run's pruning window.
+
+--compact-every K: this tree's EDGS lazy pruning compacts every K steps (0: the config's default);
+--versus-compact-every K2 (instead of --baseline): the second worker is this tree with K2, for choosing K.
+After the timed steps each worker prints a CRC32 of its Gaussians and Adam moments (compacted first): equal
+CRCs mean both sides computed the same state bit for bit.
 """
 from __future__ import annotations
 
@@ -41,10 +47,11 @@ def checkout(revision: str) -> Path:
     return folder
 
 
-def start_worker(tree: Path, args, threads: int = 0) -> subprocess.Popen:
+def start_worker(tree: Path, args, threads: int = 0, compact_every: int = 0) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(tree))
     cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", str(tree), "--scene", args.scene,
-           "--ply", args.ply, "--strategy", args.strategy, "--at", str(args.at), "--warmup", str(args.warmup)]
+           "--ply", args.ply, "--strategy", args.strategy, "--at", str(args.at), "--warmup", str(args.warmup),
+           "--schedule-steps", str(args.schedule_steps), "--compact-every", str(compact_every)]
     if threads:
         env["EDGS_NUM_THREADS"] = str(threads)
         cmd += ["--threads", str(threads)]
@@ -78,13 +85,16 @@ def worker_main(args) -> None:
     from edgs.train.trainer import Trainer
 
     factor = {"data_factor": args.data_factor} if args.data_factor else {}  # older revisions: no None
-    config = TrainConfig(scene=args.scene, steps=30_000, out=tempfile.mkdtemp(prefix="edgs-bench-step-"), **factor)
+    config = TrainConfig(scene=args.scene, steps=args.schedule_steps, out=tempfile.mkdtemp(prefix="edgs-bench-step-"),
+                         **factor)
     config.init.method, config.init.ply_path = "ply", args.ply
     config.strategy.name = args.strategy
     if args.strategy == "edgs" and not hasattr(config_module, "STRATEGY_ALIASES"):
         config.strategy.name = "none"  # EDGS's strategy before it was renamed
     config.strategy.default.refine_start_iter = 10**9  # no refinement while timing
     config.strategy.mcmc.refine_start_iter = 10**9
+    if args.compact_every and hasattr(config.strategy.edgs, "compact_every"):
+        config.strategy.edgs.compact_every = args.compact_every
     trainer = Trainer(config, progress=False, log=lambda *a, **k: None)
     trainer.setup()
     step = args.at
@@ -93,15 +103,30 @@ def worker_main(args) -> None:
         step += 1
     print(json.dumps({"ready": True, "threads": torch.get_num_threads()}), flush=True)
     for line in sys.stdin:
+        if line.strip() == "crc":
+            print(json.dumps({"crc": state_crc(trainer)}), flush=True)
+            continue
         if line.strip() != "step":
             break
         c0, t0 = time.process_time(), time.perf_counter()
         out = trainer.train_step(step)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         step += 1
-        n = int(trainer.params["means"].shape[0])
+        n = trainer.num_gaussians() if hasattr(trainer, "num_gaussians") else len(trainer.state.params["means"])
         print(json.dumps({"wall_ms": 1e3 * wall, "cpu_ms": 1e3 * cpu, "loss": out["loss"], "gaussians": n,
                           "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}), flush=True)
+
+
+def state_crc(trainer) -> str:
+    """CRC32 of the Gaussians and Adam moments (compacted: trainer.params compacts where it can)."""
+    import zlib
+
+    crc = 0
+    for name, param in trainer.params.items():
+        state = trainer.state.optimizers[name].state.get(param, {})
+        for tensor in [param.detach()] + [state[k] for k in ("exp_avg", "exp_avg_sq") if k in state]:
+            crc = zlib.crc32(tensor.contiguous().numpy().tobytes(), crc)
+    return f"{crc:08x}"
 
 
 def main(argv=None):
@@ -111,6 +136,9 @@ def main(argv=None):
     ap.add_argument("--ply", required=True, help="the saved state (a run's point_cloud.ply)")
     ap.add_argument("--strategy", default="edgs", help="edgs, 3dgs or mcmc")
     ap.add_argument("--at", type=int, default=0, help="schedule step of the first timed step")
+    ap.add_argument("--schedule-steps", type=int, default=30_000, help="length of the run the schedule is for")
+    ap.add_argument("--compact-every", type=int, default=0, help="this tree's EDGS compaction period (0: default)")
+    ap.add_argument("--versus-compact-every", type=int, default=0, help="instead: this tree with this period")
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--repeats", type=int, default=15, help="timed steps per side")
     ap.add_argument("--baseline", metavar="REV", help="git revision to time beside this tree")
@@ -119,9 +147,12 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if args.worker:
         return worker_main(args)
-    workers = {"current": start_worker(REPO, args)}
+    workers = {"current": start_worker(REPO, args, compact_every=args.compact_every)}
     if args.threads:
-        workers[f"{args.threads} thread(s)"] = start_worker(REPO, args, args.threads)
+        workers[f"{args.threads} thread(s)"] = start_worker(REPO, args, args.threads, args.compact_every)
+    elif args.versus_compact_every:
+        workers[f"compact every {args.versus_compact_every}"] = start_worker(REPO, args,
+                                                                             compact_every=args.versus_compact_every)
     elif args.baseline:
         workers[args.baseline] = start_worker(checkout(args.baseline), args)
     for worker in workers.values():
@@ -130,11 +161,12 @@ def main(argv=None):
     for _ in range(args.repeats):
         for name, worker in workers.items():
             results[name].append(ask(worker, "step"))
+    crcs = {name: ask(worker, "crc")["crc"] for name, worker in workers.items()}
     for worker in workers.values():
         worker.stdin.write("quit\n")
         worker.stdin.close()
         worker.wait()
-    report(args, results)
+    report(args, results, crcs)
 
 
 def ask_ready(worker) -> None:
@@ -146,22 +178,27 @@ def ask_ready(worker) -> None:
             return
 
 
-def report(args, results: dict) -> None:
+def report(args, results: dict, crcs: dict) -> None:
     print(f"{args.scene} (data factor {args.data_factor}), {args.ply}, strategy {args.strategy}, schedule step "
-          f"{args.at}+{args.warmup}, {args.repeats} alternating steps per side, load avg {os.getloadavg()}")
-    print("| code | step wall ms (median) | step CPU ms (median) | final loss | Gaussians | peak RSS MB |")
-    print("|---|---|---|---|---|---|")
+          f"{args.at}+{args.warmup} of {args.schedule_steps}, {args.repeats} alternating steps per side, "
+          f"load avg {os.getloadavg()}")
+    print("| code | step wall ms (median) | step CPU ms (median) | final loss | Gaussians | peak RSS MB | state CRC |")
+    print("|---|---|---|---|---|---|---|")
     for name, rows in results.items():
-        print(f"| {name} | {statistics.median(r['wall_ms'] for r in rows):.1f} | "
-              f"{statistics.median(r['cpu_ms'] for r in rows):.1f} | {rows[-1]['loss']:.7f} | "
-              f"{rows[-1]['gaussians']} | {rows[-1]['rss_mb']:.0f} |")
+        print(f"| {name} | {statistics.median(r['wall_ms'] for r in rows):.1f} "
+              f"(mean {statistics.mean(r['wall_ms'] for r in rows):.1f}) | "
+              f"{statistics.median(r['cpu_ms'] for r in rows):.1f} (mean {statistics.mean(r['cpu_ms'] for r in rows):.1f}) | "
+              f"{rows[-1]['loss']:.7f} | "
+              f"{rows[-1]['gaussians']} | {rows[-1]['rss_mb']:.0f} | {crcs[name]} |")
     names = list(results)
     if len(names) == 2:
         now, base = results[names[0]], results[names[1]]
         wall = statistics.median(r["wall_ms"] for r in now) / statistics.median(r["wall_ms"] for r in base)
         cpu = statistics.median(r["cpu_ms"] for r in now) / statistics.median(r["cpu_ms"] for r in base)
         paired = statistics.median(a["wall_ms"] / b["wall_ms"] for a, b in zip(now, base))
-        print(f"current / {names[1]}: wall {wall:.3f}x, CPU {cpu:.3f}x, median of per-step wall ratios {paired:.3f}x")
+        mean_cpu = statistics.mean(r["cpu_ms"] for r in now) / statistics.mean(r["cpu_ms"] for r in base)
+        print(f"current / {names[1]}: wall {wall:.3f}x, CPU {cpu:.3f}x, median of per-step wall ratios {paired:.3f}x, "
+              f"mean CPU {mean_cpu:.3f}x")
 
 
 if __name__ == "__main__":

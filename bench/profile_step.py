@@ -94,6 +94,7 @@ def main(argv=None):
     ap.add_argument("--strategy", default="edgs", help="edgs, 3dgs or mcmc")
     ap.add_argument("--at", type=int, default=0, help="schedule step of the profiled steps")
     ap.add_argument("--steps", type=int, default=10)
+    ap.add_argument("--compact-every", type=int, default=0, help="EDGS lazy pruning's period (0: the default)")
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--top", type=int, default=8, help="operations listed per stage")
     args = ap.parse_args(argv)
@@ -105,6 +106,8 @@ def main(argv=None):
     config.strategy.name = STRATEGY_ALIASES.get(args.strategy, args.strategy)
     config.strategy.default.refine_start_iter = 10**9  # no refinement while profiling
     config.strategy.mcmc.refine_start_iter = 10**9
+    if args.compact_every:
+        config.strategy.edgs.compact_every = args.compact_every
     trainer = Trainer(config, progress=False, log=lambda *a, **k: None)
     trainer.setup()
     camera = trainer.scene.cameras[trainer.scene.train_ids[0]]
