@@ -28,7 +28,8 @@ _P = ctypes.c_void_p
 _I = ctypes.c_int
 _L = ctypes.c_int64
 _fns: dict = {}
-OPTIONAL_KERNELS = ("project_split_fwd", "project_split_bwd")  # newer than some revisions benchmarked against
+OPTIONAL_KERNELS = ("project_split_fwd", "project_split_bwd", "features")  # newer than some revisions benchmarked
+WRITES_EVERY_ROW = 1  # edgs_features_v bit: the projection kernels write every row of their outputs
 
 
 def available() -> bool:
@@ -70,6 +71,7 @@ def bind(lib: ctypes.CDLL) -> dict:
             f = lib[f"edgs_{name}_{suffix}"]
             f.argtypes, f.restype = argtypes, restype
             fns[(name, suffix)] = f
+    fns["features"] = lib.edgs_features_v() if hasattr(lib, "edgs_features_v") else 0
     return fns
 
 
@@ -92,6 +94,12 @@ def use_library(path):
 def has_kernel(name: str, dtype: torch.dtype) -> bool:
     """Does the loaded kernel library have `name` (see OPTIONAL_KERNELS)?"""
     return _lib() is not None and (name, "f64" if dtype == torch.float64 else "f32") in _fns
+
+
+def _alloc(writes_every_row: bool):
+    """torch.empty where the loaded kernels write every row of a buffer (edgs_features_v), else torch.zeros."""
+    _lib()
+    return torch.empty if writes_every_row and _fns.get("features", 0) & WRITES_EVERY_ROW else torch.zeros
 
 
 def kernel(name: str, dtype: torch.dtype):
@@ -138,7 +146,7 @@ class _Project(torch.autograd.Function):
         rest_c = _c(sh_rest, dtype) if sh_rest is not None else None
         K = sh.shape[-2] if sh is not None else 0
         cam_stride = N * K * 3 if (sh is not None and sh.dim() == 4) else 0
-        radii = torch.zeros(C, N, 2, dtype=torch.int32)
+        radii = _alloc(True)(C, N, 2, dtype=torch.int32)
         means2d = torch.empty(C, N, 2, dtype=dtype)
         depths = torch.empty(C, N, dtype=dtype)
         conics = torch.empty(C, N, 3, dtype=dtype)
@@ -181,12 +189,13 @@ class _Project(torch.autograd.Function):
         v_conics = grad(v_conics, (C, N, 3))
         v_opac = grad(v_opac, (C, N))
         v_colors = grad(v_colors, (C, N, 3)) if ctx.has_sh else None
-        g_means = torch.zeros(N, 3, dtype=dtype)
-        g_quats = torch.zeros(N, 4, dtype=dtype)
-        g_scales = torch.zeros(N, 3, dtype=dtype)
-        g_opac = torch.zeros(N, dtype=dtype)
-        g_sh = torch.zeros_like(sh_c) if sh_c is not None else None
-        g_rest = torch.zeros_like(rest_c) if rest_c is not None else None
+        alloc = _alloc(True)  # the kernel writes every row (no zero fill: ~60 floats per Gaussian)
+        g_means = alloc(N, 3, dtype=dtype)
+        g_quats = alloc(N, 4, dtype=dtype)
+        g_scales = alloc(N, 3, dtype=dtype)
+        g_opac = alloc(N, dtype=dtype)
+        g_sh = alloc(sh_c.shape, dtype=dtype) if sh_c is not None else None
+        g_rest = alloc(rest_c.shape, dtype=dtype) if rest_c is not None else None
         grads = (ptr(radii), ptr(v_means2d), ptr(v_depths), ptr(v_conics), ptr(v_opac), ptr(v_colors), ptr(g_means),
                  ptr(g_quats), ptr(g_scales), ptr(g_opac), ptr(g_sh))
         if N > 0 and rest_c is not None:

@@ -116,6 +116,11 @@ void project_bwd(int N, int C, const T* means, const T* quats, const T* scales, 
     for (int64_t g = 0; g < N; ++g) {
         T gm[3] = {0, 0, 0}, gq[4] = {0, 0, 0, 0}, gs[3] = {0, 0, 0}, go = 0;
         Projected<T> o;
+        // every gradient row is written here, so the callers pass uninitialised buffers (edgs_features_v)
+        if (g_sh)
+            for (int c = 0; c < (sh_cam_stride ? C : 1); ++c)
+                std::fill_n(g_sh + c * sh_cam_stride + g * (int64_t)K * 3, (int64_t)K * 3, (T)0);
+        if (rest.grad) std::fill_n(rest.grad + g * (int64_t)rest.K * 3, (int64_t)rest.K * 3, (T)0);
         for (int c = 0; c < C; ++c) {
             int64_t e = (int64_t)c * N + g;
             if (radii[2 * e] <= 0 && radii[2 * e + 1] <= 0) continue;
@@ -251,6 +256,14 @@ void project_bwd(int N, int C, const T* means, const T* quats, const T* scales, 
         g_opacities[g] = go;
     }
 }
+
+}  // namespace edgs
+
+// What the callers may rely on, as bits: 1 = project_bwd writes every row of its gradients and project_fwd
+// every radius (no zero-filled buffers needed). Absent in earlier revisions (A/B benchmarks): 0.
+extern "C" int edgs_features_v() { return 1; }
+
+namespace edgs {
 
 // Level of sigma below which alpha = o exp(-sigma) >= 1/255, with a safety margin.
 template <typename T> inline double sigma_limit(T op) {
