@@ -101,14 +101,15 @@ def _rows(history):
     return [{k: v for k, v in row.items() if k != "seconds"} for row in history]
 
 
-def test_lazy_run_equals_eager_run_with_a_resume_in_the_middle(tiny_scene, tmp_path):
+@pytest.mark.parametrize("compact_every", [7, 50])  # 50: the default; the 5 % inert rule compacts sooner here
+def test_lazy_run_equals_eager_run_with_a_resume_in_the_middle(tiny_scene, tmp_path, compact_every):
     eager = _trainer(_config(tmp_path / "eager", 1), tiny_scene)
     eager.setup()
     eager_metrics = eager.train()
     pruned = eager.state.strategy_state["pruned"]
     assert pruned > 40 and eager_metrics["num_gaussians"] == eager.initial_count - pruned
 
-    lazy_cfg = _config(tmp_path / "lazy", 7)
+    lazy_cfg = _config(tmp_path / "lazy", compact_every)
     lazy = _trainer(lazy_cfg, tiny_scene)
     lazy.setup()
     assert lazy.train(stop_after=17) is None  # checkpoint at step 17 (between two compactions)
@@ -131,6 +132,7 @@ def test_lazy_run_keeps_inert_rows_between_compactions(tiny_scene, tmp_path):
     cfg = _config(tmp_path / "lazy", 1000, eval={"steps": [], "every": 0})  # 12 of its 40 steps
     trainer = _trainer(cfg, tiny_scene)
     trainer.setup()
+    trainer.strategy.max_inert_fraction = 1.0  # only the period (1000 steps) would compact
     seen = []  # (rows in the arrays, live Gaussians) after each step
     from edgs.train.step import train_step
 
@@ -148,6 +150,20 @@ def test_lazy_run_keeps_inert_rows_between_compactions(tiny_scene, tmp_path):
     assert bool((info["radii"][0][dead] == 0).all())
     assert len(trainer.params["means"]) == live[-1]  # reading the Gaussians compacts them
     assert inert.live_rows(trainer.state.params) is None
+
+
+def test_many_inert_rows_compact_before_the_period_ends(tiny_scene, tmp_path):
+    trainer = _trainer(_config(tmp_path, 1000), tiny_scene)
+    trainer.setup()
+    from edgs.train.step import train_step
+
+    rows = []
+    for step in range(12):
+        train_step(trainer, step)
+        rows.append(len(trainer.state.params["means"]))
+        n = rows[-1]
+        assert n - trainer.num_gaussians() <= 0.05 * n + 1e-9  # never more than 5 % inert after a step
+    assert rows[-1] < trainer.initial_count  # ... so it compacted within the 1000-step period
 
 
 def test_compact_every_one_is_eager(tiny_scene, tmp_path):

@@ -74,7 +74,7 @@ class EdgsScheduleConfig:
     opacity_decay_every: int = 10
     opacity_decay_until: int = 15_000
     means_lr_cap_until: int = 8_000
-    compact_every: int = 1  # lazy pruning: pruned Gaussians stay as inert rows for up to this many steps
+    compact_every: int = 50  # lazy pruning: pruned Gaussians stay as inert rows for up to this many steps
 
 
 @dataclass

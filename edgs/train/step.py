@@ -78,9 +78,10 @@ def add_regulariser(regulariser, photometric: float) -> float:
     return float(value.new_tensor(photometric) + value)
 
 
-def train_step(trainer, step: int) -> dict:
+def train_step(trainer, step: int, readout: bool = True) -> dict:
     """One optimiser + strategy step of `trainer` (edgs.train.trainer.Trainer) on its rank's share of the next
-    batch; returns the batch's loss, PSNR (dB, of the batch's mean squared error) and loss parts, averaged
+    batch; returns the batch's loss, PSNR (dB, of the batch's mean squared error; None unless `readout`, which
+    only the progress bar reads: its pass over the pixels changes nothing else) and loss parts, averaged
     over the ranks. Raises TrainingDiverged on a non-finite loss, before the optimiser step."""
     cfg, state, params, strategy = trainer.config, trainer.state, trainer.state.params, trainer.strategy
     parallel, timer = trainer.parallel, trainer.timer
@@ -103,7 +104,8 @@ def train_step(trainer, step: int) -> dict:
         raise trainer.diverged(step, "loss")
     with timer("backward"):
         photometric.backward()
-    scalars = {"loss": float(photometric.detach()), "mse": batch_mse(images, targets), **parts}
+    readout = readout or parallel.active  # the ranks average the same scalars
+    scalars = {"loss": float(photometric.detach()), "mse": batch_mse(images, targets) if readout else 0.0, **parts}
     if parallel.active:
         with timer("all-reduce"):
             scalars = parallel.average_gradients(params, scalars)
@@ -116,4 +118,5 @@ def train_step(trainer, step: int) -> dict:
     with timer("strategy"):
         strategy.step_post_backward(params, state.optimizers, state.strategy_state, step, info, lr=lr, live=live)
     mse = scalars.pop("mse")
-    return {"loss": scalars.pop("loss"), "psnr": 10 * math.log10(1 / max(mse, 1e-12)), **scalars}
+    psnr = 10 * math.log10(1 / max(mse, 1e-12)) if readout else None
+    return {"loss": scalars.pop("loss"), "psnr": psnr, **scalars}

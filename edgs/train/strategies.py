@@ -236,6 +236,7 @@ class EdgsStrategy(TrainerHooks):
         self.decay_every = decay_every
         self.decay_until = decay_until
         self.compact_every = compact_every
+        self.max_inert_fraction = 0.05  # compact sooner once this share of the rows is inert (fast pruning)
 
     @classmethod
     def from_config(cls, config: TrainConfig) -> "EdgsStrategy":
@@ -263,16 +264,21 @@ class EdgsStrategy(TrainerHooks):
     @torch.no_grad()
     def step_post_backward(self, params, optimizers, state, step, info, live=inert.FIND, **_ignored) -> None:
         """Prune, decay, compact when due; live: edgs.train.inert.live_rows(params), or FIND."""
+        crowded = False
         if self.prune_every > 0 and step < self.prune_until and step % self.prune_every == 0:
-            state["pruned"] += self._prune(params, optimizers, live)
+            live = inert.live_rows(params) if live is inert.FIND else live
+            pruned = self._prune(params, optimizers, live)
+            state["pruned"] += pruned
+            n_rows = len(params["opacities"])
+            crowded = (0 if live is None else n_rows - len(live)) + pruned > self.max_inert_fraction * n_rows
         if self.decay_every > 0 and step < self.decay_until and step % self.decay_every == 0 and step > 0:
             params["opacities"].sub_(self.decay)  # an inert logit stays INERT_LOGIT (far below its spacing)
-        if (step + 1) % max(1, self.compact_every) == 0 or step + 1 == self.prune_until:
+        if crowded or (step + 1) % max(1, self.compact_every) == 0 or step + 1 == self.prune_until:
             self.compact(params, optimizers, state)
 
     def _prune(self, params, optimizers, live) -> int:
-        """Prune the live Gaussians under the opacity threshold (lazily: made inert); returns how many."""
-        live = inert.live_rows(params) if live is inert.FIND else live
+        """Prune the live Gaussians (`live`: edgs.train.inert.live_rows) under the opacity threshold (lazily:
+        made inert); returns how many."""
         logits = params["opacities"] if live is None else params["opacities"].index_select(0, live)
         low = torch.sigmoid(logits) < self.prune_opacity  # on the live rows: eager pruning's array
         if bool(low.all()):  # never delete the whole model

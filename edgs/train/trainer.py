@@ -201,10 +201,10 @@ class Trainer:
         cap = self.strategy.means_lr_cap_until
         return self.extent * schedules.means_lr(step, cfg.optim.means_lr, cfg.optim.means_lr_final, decay, cap)
 
-    def train_step(self, step: int) -> dict:
+    def train_step(self, step: int, readout: bool = True) -> dict:
         """One optimiser + strategy step on the next batch of training views (edgs.train.step.train_step);
-        returns its loss, PSNR and loss parts."""
-        return train_step(self, step)
+        returns its loss, PSNR (None unless readout) and loss parts."""
+        return train_step(self, step, readout)
 
     def params_finite(self) -> bool:
         return all(bool(torch.isfinite(p).all()) for p in self.state.params.values())  # inert rows are finite
@@ -286,7 +286,7 @@ class Trainer:
         """Run until config.steps (or `stop_after` more steps, for tests); returns final metrics
         when the run completed, None when it stopped early (checkpoint written)."""
         cfg, state = self.config, self.state
-        eval_steps = outputs.eval_steps(cfg)
+        eval_steps, log_every = outputs.eval_steps(cfg), max(1, cfg.log_every)
         end = cfg.steps if stop_after is None else min(cfg.steps, state.step + stop_after)
         bar = None
         if self.progress:
@@ -299,7 +299,7 @@ class Trainer:
         with self._sigint_checkpoints():
             while state.step < end:
                 t0 = time.perf_counter()
-                stats = self.train_step(state.step)
+                stats = self.train_step(state.step, readout=bar is not None and (state.step + 1) % log_every == 0)
                 state.step += 1
                 for fn in self.callbacks:
                     fn(state.step, self.params)
