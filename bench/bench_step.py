@@ -97,9 +97,13 @@ def worker_main(args) -> None:
         config.strategy.edgs.compact_every = args.compact_every
     trainer = Trainer(config, progress=False, log=lambda *a, **k: None)
     trainer.setup()
+    import inspect
+
+    # as the trainer's loop runs a step: the PSNR readout only where the progress bar shows it (1 step in 10)
+    quiet = {"readout": False} if "readout" in inspect.signature(trainer.train_step).parameters else {}
     step = args.at
     for _ in range(args.warmup):
-        trainer.train_step(step)
+        trainer.train_step(step, **quiet)
         step += 1
     print(json.dumps({"ready": True, "threads": torch.get_num_threads()}), flush=True)
     for line in sys.stdin:
@@ -109,7 +113,7 @@ def worker_main(args) -> None:
         if line.strip() != "step":
             break
         c0, t0 = time.process_time(), time.perf_counter()
-        out = trainer.train_step(step)
+        out = trainer.train_step(step, **quiet)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         step += 1
         n = trainer.num_gaussians() if hasattr(trainer, "num_gaussians") else len(trainer.state.params["means"])

@@ -28,7 +28,7 @@ _P = ctypes.c_void_p
 _I = ctypes.c_int
 _L = ctypes.c_int64
 _fns: dict = {}
-OPTIONAL_KERNELS = ("project_split_fwd", "project_split_bwd", "features")  # newer than some revisions benchmarked
+OPTIONAL_KERNELS = ("project_split_fwd", "project_split_bwd", "features", "l1_grad_add_hwc")  # newer than some revisions benchmarked
 WRITES_EVERY_ROW = 1  # edgs_features_v bit: the projection kernels write every row of their outputs
 
 
@@ -64,6 +64,7 @@ def bind(lib: ctypes.CDLL) -> dict:
             "raster_bwd": ([_I, _I, _I, _I] + [_P] * 8 + [_I, _L] + [_P] * 4 + [_I] + [_P] * 6, None),
             "ssim_fwd": ([_I, _I, _I, _P, _P, _P, _P, _I], ctypes.c_double),
             "ssim_bwd": ([_I, _I, _I, _P, _P, _P, real, _P, _P, _I], None),
+            "l1_grad_add_hwc": ([_I, _I, _I, _I, _P, _P, _P, real, _P, _I], None),
         }
         for name, (argtypes, restype) in signatures.items():
             if name in OPTIONAL_KERNELS and not hasattr(lib, f"edgs_{name}_{suffix}"):

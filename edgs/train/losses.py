@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import torch
 
-from edgs.render.ssim import fused_ssim
+from edgs.render.ssim import fused_l1_dssim, fused_ssim
 from edgs.ssim import ssim_map
 
 
@@ -31,7 +31,12 @@ def d_ssim(render: torch.Tensor, target: torch.Tensor, use_fused: bool = False) 
 
 def photometric_loss(render: torch.Tensor, target: torch.Tensor, ssim_lambda: float = 0.2,
                      use_fused: bool = False) -> tuple[torch.Tensor, dict]:
-    """(1 - ssim_lambda) L1 + ssim_lambda D-SSIM; returns (loss, parts) with floats for logging."""
+    """(1 - ssim_lambda) L1 + ssim_lambda D-SSIM; returns (loss, parts) with floats for logging.
+    use_fused with the CPU kernels: the loss and its gradient in one autograd node (the same values)."""
+    fused = fused_l1_dssim(render, target, ssim_lambda) if use_fused and ssim_lambda > 0 else None
+    if fused is not None:
+        loss, l1, dssim = fused
+        return loss, {"l1": float(l1), "dssim": float(dssim)}
     l1 = (render - target).abs().mean()
     if ssim_lambda > 0:
         dssim = d_ssim(render, target, use_fused)

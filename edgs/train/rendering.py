@@ -76,7 +76,7 @@ def render(params: Mapping[str, torch.Tensor], camera: Camera, sh_degree: int, b
         backend="cpu" if on_cpu else "auto",  # "cpu" falls back to the reference kernels
         absgrad=absgrad,
     )
-    return rgb[0], alpha[0], info
+    return rgb.squeeze(0), alpha.squeeze(0), info  # views: their backward copies nothing (rgb[0]'s fills + copies)
 
 
 @torch.no_grad()

@@ -141,6 +141,29 @@ void ssim_bwd(int P, int H, int W, const T* img1, const T* img2, const T* partia
     }
 }
 
+// The gradient of (1 - lambda) L1 + lambda D-SSIM on channels-last images, as autograd forms it: out[b, y, x, c]
+// = ssim_grad[b*C + c, y, x] + l1_coef * sgn(img1 - img2) at that pixel (planes [P = B*C, H, W] in, out
+// [B, H, W, C]). l1_coef * sgn is exact (0 or +-l1_coef), so the one rounding is the sum's, as in autograd's add.
+template <typename T>
+void l1_grad_add_hwc(int P, int C, int H, int W, const T* img1, const T* img2, const T* ssim_grad, T l1_coef,
+                     T* out, int nthreads) {
+    const int64_t HW = (int64_t)H * W;
+    const int64_t rows = (int64_t)P * H;
+#pragma omp parallel for schedule(dynamic, 8) num_threads(nthreads)
+    for (int64_t r = 0; r < rows; ++r) {
+        const int64_t plane = r / H, y = r % H, b = plane / C, c = plane % C;
+        const T* x = img1 + r * W;
+        const T* t = img2 + r * W;
+        const T* g = ssim_grad + r * W;
+        T* o = out + (b * HW + y * W) * C + c;
+        for (int i = 0; i < W; ++i) {
+            const T d = x[i] - t[i];
+            const T sgn = d > 0 ? (T)1 : (d < 0 ? (T)-1 : (d == d ? (T)0 : d));  // torch.sgn, NaN kept
+            o[(int64_t)i * C] = g[i] + l1_coef * sgn;
+        }
+    }
+}
+
 }  // namespace edgs_ssim
 
 #define EDGS_SSIM_EXPORT(T, SUF)                                                                                  \
@@ -151,6 +174,10 @@ void ssim_bwd(int P, int H, int W, const T* img1, const T* img2, const T* partia
     extern "C" void edgs_ssim_bwd_##SUF(int P, int H, int W, const T* img1, const T* img2, const T* partials,   \
                                         T scale, T* scratch, T* grad, int nthreads) {                            \
         edgs_ssim::ssim_bwd<T>(P, H, W, img1, img2, partials, scale, scratch, grad, nthreads);                   \
+    }                                                                                                             \
+    extern "C" void edgs_l1_grad_add_hwc_##SUF(int P, int C, int H, int W, const T* img1, const T* img2,         \
+                                               const T* ssim_grad, T l1_coef, T* out, int nthreads) {            \
+        edgs_ssim::l1_grad_add_hwc<T>(P, C, H, W, img1, img2, ssim_grad, l1_coef, out, nthreads);               \
     }
 
 EDGS_SSIM_EXPORT(float, f32)
