@@ -31,7 +31,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 STAGES = (  # (stage, substrings of profiler event names), first match wins
     ("projection + SH fwd", ("ProjectFunction", "_Project")),
     ("compositing fwd", ("CompositeFunction", "_Composite")),
-    ("fused SSIM", ("FusedSSIM", "_SSIM")),
+    ("fused SSIM (with L1)", ("FusedSSIM", "_SSIM", "FusedL1DSSIM")),
     ("optimizer (Adam)", ("adam", "Optimizer.step", "_foreach")),
 )
 
@@ -47,14 +47,19 @@ def stage_of(name: str, backward: bool) -> str:
 
 
 def profile(trainer, first_step: int, steps: int) -> tuple[list[float], dict]:
+    import inspect
+
     from torch.profiler import ProfilerActivity
     from torch.profiler import profile as torch_profile
+
+    # as the trainer's loop runs a step: the PSNR readout only where the progress bar shows it (1 step in 10)
+    quiet = {"readout": False} if "readout" in inspect.signature(trainer.train_step).parameters else {}
 
     walls = []
     with torch_profile(activities=[ProfilerActivity.CPU]) as prof:
         for k in range(steps):
             t0 = time.perf_counter()
-            trainer.train_step(first_step + k)
+            trainer.train_step(first_step + k, **quiet)
             walls.append(time.perf_counter() - t0)
     by_stage: dict = defaultdict(float)
     by_op: dict = defaultdict(dict)
