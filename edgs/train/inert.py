@@ -29,7 +29,10 @@ FIND = "find"  # as `live` argument: look the inert rows up (else: live_rows' an
 
 
 def live_rows(params) -> torch.Tensor | None:
-    """int64 indices of the live (not inert) Gaussians in ascending order, or None when none is inert."""
+    """int64 indices of the live (not inert) Gaussians in ascending order, or None when none is inert (always
+    on CUDA, where pruning is eager: no device sync for the question)."""
+    if params["opacities"].is_cuda:
+        return None
     inert = params["opacities"].detach() == INERT_LOGIT
     if not bool(inert.any()):
         return None
