@@ -122,9 +122,10 @@ def _eager_tail(optimizer, live: torch.Tensor):
         return None
     where = _tail_positions(param, live)
     state = optimizer.state.get(param, {})
-    values = [param.detach().reshape(-1), param.grad.reshape(-1)]
-    moments = [state[key].reshape(-1) if key in state else torch.zeros_like(values[0]) for key in ("exp_avg", "exp_avg_sq")]
-    return param, where, [t.index_select(0, where) for t in values + moments]
+    tails = [t.reshape(-1).index_select(0, where) for t in (param.detach(), param.grad)]
+    for key in ("exp_avg", "exp_avg_sq"):  # Adam's first step starts them at 0
+        tails.append(state[key].reshape(-1).index_select(0, where) if key in state else torch.zeros_like(tails[0]))
+    return param, where, tails
 
 
 @torch.no_grad()

@@ -292,8 +292,7 @@ class EdgsStrategy(TrainerHooks):
     @torch.no_grad()
     def compact(self, params, optimizers, state) -> None:
         """Remove the inert Gaussians' rows from the parameters and Adam moments (see the class docstring)."""
-        live = inert.live_rows(params)
-        if live is not None:
+        if not params["opacities"].is_cuda:
             remove_gaussians(params, optimizers, params["opacities"].detach() == inert.INERT_LOGIT)
 
 
