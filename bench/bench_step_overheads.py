@@ -7,7 +7,9 @@ Cases (medians of wall and process CPU ms; "new" / "old" below 1 is faster):
 - projection forward + backward (SH degree 3, the first training view) with the uninitialised buffers that
   the kernels fill row by row (edgs_features_v) against zero-filled ones (what earlier kernels need);
 - one prune of `--prune` Gaussians of the state: lazy (made inert) against eager (every parameter and both
-  Adam moments copied with index_select).
+  Adam moments copied with index_select);
+- 0.8 L1 + 0.2 D-SSIM forward + backward on the first training image (a noisy copy as the render): the fused
+  node (edgs.render.ssim.fused_l1_dssim) against the autograd graph it replaces.
 """
 from __future__ import annotations
 
@@ -100,6 +102,25 @@ def prune_case(trainer, count: int, lazy: bool):
     return run
 
 
+def loss_case(trainer, fused: bool):
+    from edgs.render.ssim import fused_l1_dssim, fused_ssim
+    from edgs.train.losses import _to_bchw
+
+    target = trainer.train_images[0]
+    render = (target + 0.05 * torch.randn(target.shape, generator=torch.Generator().manual_seed(0))).requires_grad_(True)
+
+    def run():
+        if fused:
+            loss = fused_l1_dssim(render, target, 0.2)[0]
+        else:
+            l1 = (render - target).abs().mean()
+            loss = 0.8 * l1 + 0.2 * (1.0 - fused_ssim(_to_bchw(render), _to_bchw(target)))
+        render.grad = None
+        loss.backward()
+
+    return run
+
+
 def main(argv=None):
     from edgs.train.config import TrainConfig
     from edgs.train.trainer import Trainer
@@ -124,6 +145,8 @@ def main(argv=None):
        projection_case(trainer, False), projection_case(trainer, True), args.repeats)
     ab(f"prune {args.prune}: lazy (new) / eager index_select (old)",
        prune_case(trainer, args.prune, True), prune_case(trainer, args.prune, False), args.repeats)
+    ab("L1 + D-SSIM fwd+bwd: fused node (new) / autograd graph (old)",
+       loss_case(trainer, True), loss_case(trainer, False), args.repeats)
 
 
 if __name__ == "__main__":
