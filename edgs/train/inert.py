@@ -8,8 +8,10 @@ Removing the rows (edgs.train.strategies.EdgsStrategy.compact) gives the arrays 
 Bit-identity with eager pruning (tests/test_train_lazy_prune.py): a per-Gaussian result must not depend on
 where the Gaussian sits in its array. Two of torch's CPU kernels of a step are position dependent: the
 vectorised loops finish each array (sigmoid: each thread's chunk) with a scalar loop that rounds differently
-(measured: 1 in ~60 tail elements of torch.sigmoid differ by an ulp, the same for sigmoid_backward and fused
-Adam's update; exp, add, mul, sub and the foreach Adam do not differ). While rows are inert:
+(measured on shifted arrays: torch.sigmoid, sigmoid_backward and fused Adam's update differ by an ulp in some
+of the tail elements, ~1 in 60 for the sigmoid; exp, add, mul, sub and the for-loop Adam never:
+bench/position_dependence.py). While rows
+are inert:
 - the opacities are the sigmoid of the live logits gathered into one array (the array eager pruning would hold,
   so the same chunks and tails), scattered back with 0 at the inert rows; its backward likewise
   (`opacities_of`);
