@@ -279,6 +279,9 @@ class EdgsStrategy(TrainerHooks):
     def _prune(self, params, optimizers, live) -> int:
         """Prune the live Gaussians (`live`: edgs.train.inert.live_rows) under the opacity threshold (lazily:
         made inert); returns how many."""
+        if live is not None and not self.lazy(params):  # inert rows left by a lazy strategy: eager from here
+            self.compact(params, optimizers, {})
+            live = None
         logits = params["opacities"] if live is None else params["opacities"].index_select(0, live)
         low = torch.sigmoid(logits) < self.prune_opacity  # on the live rows: eager pruning's array
         if bool(low.all()):  # never delete the whole model
