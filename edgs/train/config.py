@@ -67,6 +67,8 @@ class EdgsScheduleConfig:
     densification the initial colours and fitted SH bands are corrected by the optimiser alone (not in
     the paper, which keeps the 3DGS rates: 1.0; 4.0 measured +0.10 to +0.65 dB at 2000 steps on fern,
     dtu_scan24 and lego, docs/results.md).
+    `compact_every` > 1 prunes lazily (edgs.train.inert): the same run bit for bit, without copying every
+    parameter and Adam moment at each prune; 1 copies them at once (eager).
     """
 
     prune_opacity: float = 0.005
@@ -77,6 +79,7 @@ class EdgsScheduleConfig:
     opacity_decay_until: int = 15_000
     means_lr_cap_until: int = 8_000
     sh_lr_scale: float = 4.0
+    compact_every: int = 50  # lazy pruning: pruned Gaussians stay as inert rows for up to this many steps
 
 
 @dataclass
