@@ -2,7 +2,7 @@
 
 Two worker processes, one importing edgs from this tree and one from a checkout of REV (git archive
 into a temporary folder; its kernels are built from its own sources), each build the trainer on the same
-scene from the same saved state (--ply: a run's point_cloud.ply) with the same seed, run --warmup steps,
+scene from the same saved state (--ply: a run's point_cloud.ply, or a checkpoint .pt) with the same seed, run --warmup steps,
 then take turns: the parent asks one worker for one step, then the other, --repeats times, so both see
 the machine's load alike and step k of both is the same view at the same schedule step. Printed: the
 medians of the step's wall time and process CPU time (all threads) of each, their ratio, the median of
@@ -88,6 +88,8 @@ def worker_main(args) -> None:
     config = TrainConfig(scene=args.scene, steps=args.schedule_steps, out=tempfile.mkdtemp(prefix="edgs-bench-step-"),
                          **factor)
     config.init.method, config.init.ply_path = "ply", args.ply
+    if hasattr(config, "scale_schedule"):
+        config.scale_schedule = True  # the same schedule on both sides (earlier revisions defaulted to False)
     config.strategy.name = args.strategy
     if args.strategy == "edgs" and not hasattr(config_module, "STRATEGY_ALIASES"):
         config.strategy.name = "none"  # EDGS's strategy before it was renamed
@@ -116,7 +118,7 @@ def worker_main(args) -> None:
         out = trainer.train_step(step, **quiet)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         step += 1
-        n = trainer.num_gaussians() if hasattr(trainer, "num_gaussians") else len(trainer.state.params["means"])
+        n = trainer.num_gaussians() if hasattr(trainer, "num_gaussians") else len(trainer.params["means"])
         print(json.dumps({"wall_ms": 1e3 * wall, "cpu_ms": 1e3 * cpu, "loss": out["loss"], "gaussians": n,
                           "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}), flush=True)
 
@@ -127,17 +129,33 @@ def state_crc(trainer) -> str:
 
     crc = 0
     for name, param in trainer.params.items():
-        state = trainer.state.optimizers[name].state.get(param, {})
+        optimizers = trainer.state.optimizers if hasattr(trainer, "state") else trainer.optimizers  # older trainers
+        state = optimizers[name].state.get(param, {})
         for tensor in [param.detach()] + [state[k] for k in ("exp_avg", "exp_avg_sq") if k in state]:
             crc = zlib.crc32(tensor.contiguous().numpy().tobytes(), crc)
     return f"{crc:08x}"
+
+
+def checkpoint_ply(scene_path: str, data_factor: int | None, checkpoint: str) -> str:
+    """A temporary world-frame .ply of the Gaussians in a run's checkpoint (kept in the normalised frame of
+    the scene at `data_factor`), which both workers can start from."""
+    from edgs.io.checkpoint import load_checkpoint
+    from edgs.io.ply import write_ply
+    from edgs.scene.loaders import load_scene
+    from edgs.train.rendering import params_to_gaussians
+
+    scene = load_scene(scene_path, data_factor=data_factor)
+    gaussians = params_to_gaussians(load_checkpoint(checkpoint)["params"])
+    path = Path(tempfile.mkdtemp(prefix="edgs-step-state-")) / "point_cloud.ply"
+    write_ply(path, scene.normalization.invert_gaussians(gaussians))
+    return str(path)
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", required=True)
     ap.add_argument("--data-factor", type=int, default=None)
-    ap.add_argument("--ply", required=True, help="the saved state (a run's point_cloud.ply)")
+    ap.add_argument("--ply", required=True, help="the saved state: a run's point_cloud.ply, or a checkpoint (.pt)")
     ap.add_argument("--strategy", default="edgs", help="edgs, 3dgs or mcmc")
     ap.add_argument("--at", type=int, default=0, help="schedule step of the first timed step")
     ap.add_argument("--schedule-steps", type=int, default=30_000, help="length of the run the schedule is for")
@@ -151,6 +169,8 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if args.worker:
         return worker_main(args)
+    if args.ply.endswith(".pt"):
+        args.ply = checkpoint_ply(args.scene, args.data_factor, args.ply)
     workers = {"current": start_worker(REPO, args, compact_every=args.compact_every)}
     if args.threads:
         workers[f"{args.threads} thread(s)"] = start_worker(REPO, args, args.threads, args.compact_every)
