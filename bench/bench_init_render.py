@@ -11,6 +11,7 @@ mean alpha of the first `--views` test views rendered from the init (background:
 each pair's matches are its rendered depth (expected depth, alpha > 0.9) reprojected into the other view, kept
 where the other view's rendered depth agrees within 1 %. The init then shows what better matching alone could
 reach at this budget (its ceiling): sampling, colours, scales and hole filling stay as configured.
+`--plane-sweep`: the matches of bench/plane_sweep.py (two-view plane sweep with the known poses).
 """
 from __future__ import annotations
 
@@ -89,6 +90,7 @@ def main() -> None:
     p.add_argument("--views", type=int, default=4)
     p.add_argument("--set", action="append", default=[], help="InitConfig field=python literal")
     p.add_argument("--depth-from", default=None, metavar="PLY", help="matches from this trained model's depth")
+    p.add_argument("--plane-sweep", action="store_true", help="matches from bench/plane_sweep.py (known poses)")
     args = p.parse_args()
     extra = {k: ast.literal_eval(v) for k, v in (s.split("=", 1) for s in args.set)}
     world = load_scene(args.scene, data_factor=args.data_factor)
@@ -98,6 +100,10 @@ def main() -> None:
         from edgs.io.ply import read_ply
 
         matcher = RenderedDepthMatcher(world.normalization.apply_gaussians(read_ply(args.depth_from)))
+    elif args.plane_sweep:
+        from plane_sweep import PlaneSweepMatcher
+
+        matcher = PlaneSweepMatcher()
     background = scene.background if scene.format == "blender" else np.zeros(3)
     result = initialize(scene, InitConfig(num_references=args.refs, samples_per_reference=args.samples, **extra),
                         progress=False, background=background, matcher=matcher)
