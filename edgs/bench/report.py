@@ -232,9 +232,11 @@ def write_report(path: str | Path, suites: list[Suite], store: ResultStore, scen
     lines += ["Protocol at CPU budgets: every configuration of a suite gets the same step budget; the step "
               "thresholds of the authors' 30k-step schedule (position-LR decay, EDGS pruning / opacity decay, "
               "ADC and MCMC refine windows, opacity reset) are scaled by steps / 30000 (`scale_schedule`), the SH "
-              "degree grows every 1000 x steps / 30000 steps; learning rates are the paper's. Wall time includes "
+              "degree grows every 1000 x steps / 30000 steps; learning rates are the paper's except EDGS's colour and "
+              "scale rates (x4: strategy.edgs.sh_lr_scale, scales_lr_scale). Wall time includes "
               "initialisation (and any harness-side init post-processing), excludes evaluation. Curves are test "
-              "PSNR / SSIM on a few test views rendered in memory; final metrics use all test views (3DGS protocol). "
+              "PSNR / SSIM on the budget's curve views (evenly spread test views) rendered in memory; final "
+              "metrics use all test views (3DGS protocol). "
               "EDGS init sizes are scaled to the budget (the paper: 180 references x 20k matches); 'EDGS init + "
               "ADC/MCMC' uses 140/180 of the references and 8.5k/20k of the matches, as in Table ours_plus_adc.", ""]
     lines += ["How to reproduce (results are resumable; a finished configuration is never recomputed):", "",

@@ -118,9 +118,10 @@ class Budget:
 # one): 2000 steps with the authors' schedule scaled to them, EDGS init 16 references x 4000
 # samples (lego: ~43k Gaussians after the alpha-mask carving, fern ~64k, dtu_scan24 ~64k),
 # random init 20k points (lego's 3DGS baseline: the paper's 100k). docs/results.md measured
-# 1-4.5 min per run at this budget on 2 CPU cores.
+# 1-4.5 min per run at this budget on 2 CPU cores. Curve points score up to 8 test views (all of
+# dtu_scan24's 7 and fern's 3), so that a curve ends at the final test PSNR.
 _CPU_BUDGET = dict(steps=2000, num_refs=16, matches_per_ref=4000, neighbours=2, random_points=20_000,
-                   eval_every=100, convergence_views=4, motion_subset=2000, motion_every=10)
+                   eval_every=100, convergence_views=8, motion_subset=2000, motion_every=10)
 BUDGETS: dict[str, Budget] = {
     "quick": Budget(name="quick", **_CPU_BUDGET),
     "full": Budget(name="full", **_CPU_BUDGET),

@@ -66,7 +66,9 @@ class EdgsScheduleConfig:
     `sh_lr_scale` multiplies the colour learning rates (optim.sh0_lr, optim.shN_lr) of EDGS runs: without
     densification the initial colours and fitted SH bands are corrected by the optimiser alone (not in
     the paper, which keeps the 3DGS rates: 1.0; 4.0 measured +0.10 to +0.65 dB at 2000 steps on fern,
-    dtu_scan24 and lego, docs/results.md).
+    dtu_scan24 and lego, docs/results.md). `scales_lr_scale` does the same for the (log) scales: the
+    init's sizes are estimates from the sample density that the run corrects (1.0 = the paper; 4.0 measured
+    +0.9 dB on dtu_scan24 at 2000 steps, docs/results.md).
     `compact_every` > 1 prunes lazily (edgs.train.inert): the same run bit for bit, without copying every
     parameter and Adam moment at each prune; 1 copies them at once (eager).
     """
@@ -79,6 +81,7 @@ class EdgsScheduleConfig:
     opacity_decay_until: int = 15_000
     means_lr_cap_until: int = 8_000
     sh_lr_scale: float = 4.0
+    scales_lr_scale: float = 4.0
     compact_every: int = 50  # lazy pruning: pruned Gaussians stay as inert rows for up to this many steps
 
 
@@ -207,13 +210,17 @@ class TrainConfig:
     eval: EvalConfig = field(default_factory=EvalConfig)
 
     def strategy_optim(self) -> OptimConfig:
-        """The learning rates the run trains with: `optim`, with EDGS's colour rates x strategy.edgs.sh_lr_scale."""
-        scale = self.strategy.edgs.sh_lr_scale
-        if not scale > 0:
-            raise EdgsError(f"config: strategy.edgs.sh_lr_scale must be > 0, got {scale}")
-        if self.strategy.name != "edgs" or scale == 1.0:
+        """The learning rates the run trains with: `optim`, with EDGS's colour and scale rates multiplied by
+        strategy.edgs.sh_lr_scale and strategy.edgs.scales_lr_scale."""
+        edgs = self.strategy.edgs
+        for name in ("sh_lr_scale", "scales_lr_scale"):
+            if not getattr(edgs, name) > 0:
+                raise EdgsError(f"config: strategy.edgs.{name} must be > 0, got {getattr(edgs, name)}")
+        if self.strategy.name != "edgs":
             return self.optim
-        return dataclasses.replace(self.optim, sh0_lr=self.optim.sh0_lr * scale, shN_lr=self.optim.shN_lr * scale)
+        o = self.optim
+        return dataclasses.replace(o, sh0_lr=o.sh0_lr * edgs.sh_lr_scale, shN_lr=o.shN_lr * edgs.sh_lr_scale,
+                                   scales_lr=o.scales_lr * edgs.scales_lr_scale)
 
     def scaled_step(self, reference_step: int) -> int:
         """A step threshold from the authors' 30k schedule, scaled when `scale_schedule`."""
