@@ -9,6 +9,7 @@ smallest eigenvalue of the 4x4 normal matrix.
 """
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 
@@ -70,30 +71,56 @@ def triangulate_views(
     """
     projections = np.asarray(projections, np.float64)
     uv = np.asarray(uv, np.float64)
-    n, nv = uv.shape[:2]
     Pc, uvc, H = _conditioned(projections, np.asarray(intrinsics, np.float64), uv)
-    # rows (N, V, 2, 4): u * P[2] - P[0], v * P[2] - P[1]
-    rows = uvc[:, :, :, None] * Pc[None, :, 2:3, :] - Pc[None, :, :2, :]
-    rows /= np.linalg.norm(rows, axis=-1, keepdims=True) + 1e-300
-    if weights is not None:
-        rows *= np.sqrt(np.asarray(weights, np.float64))[:, :, None, None]
-    rows = rows.reshape(n, 2 * nv, 4)
-    M = rows.transpose(0, 2, 1) @ rows
-    A, b = M[:, :3, :3], -M[:, :3, 3]
-    # closed-form 3x3 solve (Cramer / adjugate), vectorised
-    c0 = np.cross(A[:, 1], A[:, 2])
-    c1 = np.cross(A[:, 2], A[:, 0])
-    c2 = np.cross(A[:, 0], A[:, 1])
-    det = (A[:, 0] * c0).sum(1)
-    adj = np.stack([c0, c1, c2], axis=2)  # inverse = adj / det (A symmetric)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        x = (adj @ b[:, :, None])[:, :, 0] / det[:, None]
-    scale = (A[:, 0, 0] + A[:, 1, 1] + A[:, 2, 2]) ** 3
-    bad = ~(np.abs(det) > 1e-15 * scale) | ~np.all(np.isfinite(x), axis=1)
-    with np.errstate(invalid="ignore", over="ignore"):
-        points = x @ H[:3, :3].T + H[:3, 3]
-    points[bad] = np.nan
-    return points
+    if weights is None:
+        root_weights = np.ones(uv.shape[:2])
+    else:
+        root_weights = np.sqrt(np.asarray(weights, np.float64))
+    return _solve_points(np.ascontiguousarray(Pc), np.ascontiguousarray(uvc), np.ascontiguousarray(root_weights), H)
+
+
+@numba.njit(cache=True, error_model="numpy")  # numpy: x / 0 -> inf, no exception
+def _solve_points(Pc, uvc, root_weights, H):
+    """Per point: unit-norm rows u P[2] - P[0], v P[2] - P[1] (times the root weight), the 3x3 normal
+    equations of [X, 1], solved by Cramer's rule; NaN where nearly singular. Pc (V, 3, 4), uvc (N, V, 2)
+    conditioned; returns (N, 3) world points (H de-conditions)."""
+    n, nv = uvc.shape[0], uvc.shape[1]
+    out = np.empty((n, 3))
+    row = np.empty(4)
+    M = np.empty((4, 4))
+    for i in range(n):
+        M[:] = 0.0
+        for v in range(nv):
+            for r in range(2):
+                norm2 = 0.0
+                for c in range(4):
+                    row[c] = uvc[i, v, r] * Pc[v, 2, c] - Pc[v, r, c]
+                    norm2 += row[c] * row[c]
+                scale = root_weights[i, v] / (np.sqrt(norm2) + 1e-300)
+                for c in range(4):
+                    row[c] *= scale
+                for a in range(4):
+                    for c in range(4):
+                        M[a, c] += row[a] * row[c]
+        # cofactors of the symmetric 3x3 A = M[:3, :3]; A^-1 = adj / det
+        c00 = M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1]
+        c01 = M[1, 2] * M[2, 0] - M[1, 0] * M[2, 2]
+        c02 = M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0]
+        c11 = M[2, 2] * M[0, 0] - M[2, 0] * M[0, 2]
+        c12 = M[2, 0] * M[0, 1] - M[2, 1] * M[0, 0]
+        c22 = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
+        det = M[0, 0] * c00 + M[0, 1] * c01 + M[0, 2] * c02
+        b0, b1, b2 = -M[0, 3], -M[1, 3], -M[2, 3]
+        x0 = (c00 * b0 + c01 * b1 + c02 * b2) / det
+        x1 = (c01 * b0 + c11 * b1 + c12 * b2) / det
+        x2 = (c02 * b0 + c12 * b1 + c22 * b2) / det
+        trace = M[0, 0] + M[1, 1] + M[2, 2]
+        if not (abs(det) > 1e-15 * trace ** 3) or not (np.isfinite(x0) and np.isfinite(x1) and np.isfinite(x2)):
+            out[i, 0] = out[i, 1] = out[i, 2] = np.nan
+            continue
+        for a in range(3):
+            out[i, a] = H[a, 0] * x0 + H[a, 1] * x1 + H[a, 2] * x2 + H[a, 3]
+    return out
 
 
 def triangulate_pair(P_a, K_a, P_b, K_b, uv_a, uv_b) -> np.ndarray:
