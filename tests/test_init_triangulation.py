@@ -63,6 +63,32 @@ def test_multiview_dlt_exact_and_weights_select_views():
     assert np.abs(triangulate_views(P, K, uv_bad) - pts).max() > 1e-3
 
 
+def test_dlt_under_noise_equals_a_per_point_least_squares_reference():
+    """The batched solver (a numba kernel) against numpy lstsq on the same conditioned, unit-norm DLT rows
+    of each point, with noisy pixels, soft weights, and rays made parallel (NaN)."""
+    from edgs.init.triangulation import _conditioned
+
+    rng = np.random.default_rng(3)
+    cams = _cams()
+    pts = rng.uniform(-1, 1, (60, 3))
+    uv = np.stack([c.project(pts)[0] for c in cams], axis=1) + rng.normal(0, 2.0, (60, 3, 2))
+    weights = rng.uniform(0.1, 1.0, (60, 3))
+    P = np.stack([c.projection for c in cams])
+    K = np.stack([c.K for c in cams])
+    got = triangulate_views(P, K, uv, weights)
+    Pc, uvc, H = _conditioned(P, K, uv)
+    for i in range(len(pts)):
+        rows = np.concatenate([uvc[i, v, :, None] * Pc[v, 2] - Pc[v, :2] for v in range(3)])
+        rows /= np.linalg.norm(rows, axis=1, keepdims=True)
+        rows *= np.sqrt(np.repeat(weights[i], 2))[:, None]
+        x = np.linalg.lstsq(rows[:, :3], -rows[:, 3], rcond=None)[0]
+        np.testing.assert_allclose(got[i], H[:3, :3] @ x + H[:3, 3], rtol=0, atol=1e-9)
+    assert np.abs(got - pts).max() > 1e-3  # the noise moved the points: the comparison is not trivial
+    same = np.stack([cams[0].project(pts)[0]] * 2, axis=1)  # one camera twice: parallel rays
+    P2 = np.stack([cams[0].projection] * 2)
+    assert np.isnan(triangulate_views(P2, np.stack([cams[0].K] * 2), same)).all()
+
+
 def test_reprojection_error_known_answers():
     a, _, _ = _cams()
     pts = np.array([[0.1, -0.2, 0.3], [0.0, 0.0, 0.0]])
