@@ -4,8 +4,8 @@ Each view contributes the two DLT rows  u * P[2] - P[0]  and  v * P[2] - P[1]  (
 the w row of the 3x4 projection K [R | t], whose value is the camera depth z). The
 equations are conditioned before solving (Hartley): pixel coordinates are centred and
 scaled per view, world coordinates are centred and scaled by the cameras involved, and
-every row is scaled to unit norm. The homogeneous solution is the eigenvector of the
-smallest eigenvalue of the 4x4 normal matrix.
+every row is scaled to unit norm. With the homogeneous coordinate fixed to 1, the least-squares point
+solves the 3x3 normal equations, in closed form (Cramer's rule) by a numba kernel.
 """
 from __future__ import annotations
 
