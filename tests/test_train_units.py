@@ -159,10 +159,10 @@ def test_edgs_strategy_prunes_and_decays():
 @pytest.mark.parametrize("suffix", [".yaml", ".json"])
 def test_config_round_trip(tmp_path, suffix):
     cfg = merge(TrainConfig(), {"steps": 123, "strategy": {"name": "mcmc", "mcmc": {"cap_max": 77}},
-                                "init": {"method": "random", "edgs": {"num_refs": 3}}, "eval": {"steps": [5, 9]}})
+                                "init": {"method": "random", "edgs": {"num_references": 3}}, "eval": {"steps": [5, 9]}})
     save_config(cfg, tmp_path / f"c{suffix}")
     back = load_config(tmp_path / f"c{suffix}")
-    assert back == cfg and back.strategy.mcmc.cap_max == 77 and back.init.edgs == {"num_refs": 3}
+    assert back == cfg and back.strategy.mcmc.cap_max == 77 and back.init.edgs == {"num_references": 3}
     assert from_dict(TrainConfig, to_dict(cfg)) == cfg
 
 
@@ -174,6 +174,24 @@ def test_config_rejects_unknown_keys(tmp_path):
     partial.write_text("steps: 42\noptim:\n  scales_lr: 0.01\n")
     cfg = load_config(partial)
     assert cfg.steps == 42 and cfg.optim.scales_lr == 0.01 and cfg.optim.quats_lr == 1e-3
+
+
+def test_config_reads_yaml_1_1_exponents_as_numbers_and_names_bad_values(tmp_path):
+    """PyYAML reads 8e-05 (no dot) as a string: number fields take it as the float it means; a string that is
+    no number, a non-integer for an integer field and init.edgs keys InitConfig lacks raise, naming the key."""
+    path = tmp_path / "c.yaml"
+    path.write_text("optim:\n  means_lr: 8e-05\ninit:\n  edgs:\n    tau_corr: 5e-2\n    num_references: 16\n")
+    cfg = load_config(path)
+    assert cfg.optim.means_lr == 8e-05 and isinstance(cfg.optim.means_lr, float)
+    assert cfg.init.edgs == {"tau_corr": 0.05, "num_references": 16}
+    cfg = merge(cfg, {"init": {"edgs": {"samples_per_reference": 4000}}})
+    assert cfg.init.edgs == {"tau_corr": 0.05, "num_references": 16, "samples_per_reference": 4000}
+    for text, key in [("optim:\n  means_lr: fast\n", "optim.means_lr"), ("steps: 2e3\n", "steps"),
+                      ("init:\n  edgs:\n    num_refs: 3\n", "num_refs"),
+                      ("init:\n  edgs:\n    num_references: 1e2\n", "init.edgs.num_references")]:
+        path.write_text(text)
+        with pytest.raises(EdgsError, match=key.replace(".", r"\.")):
+            load_config(path)
 
 
 def test_checkpoint_atomic_and_errors(tmp_path):
@@ -233,7 +251,7 @@ def test_edgs_trains_colours_and_scales_at_its_scaled_rates_and_the_others_at_3d
     gs = lrs(merge(base, {"strategy": {"name": "3dgs"}}))
     paper = lrs(merge(base, {"strategy": {"name": "edgs", "edgs": {"sh_lr_scale": 1.0, "scales_lr_scale": 1.0}}}))
     assert edgs["sh0"] == pytest.approx(4 * 2.5e-3) and edgs["shN"] == pytest.approx(4 * 2.5e-3 / 20)
-    assert edgs["scales"] == pytest.approx(4 * 5e-3)
+    assert edgs["scales"] == pytest.approx(8 * 5e-3)
     assert gs["sh0"] == paper["sh0"] == 2.5e-3 and gs["shN"] == paper["shN"] == 2.5e-3 / 20
     assert gs["scales"] == paper["scales"] == 5e-3
     assert all(edgs[k] == gs[k] == paper[k] for k in PARAM_NAMES if k not in ("sh0", "shN", "scales"))

@@ -67,8 +67,8 @@ class EdgsScheduleConfig:
     densification the initial colours and fitted SH bands are corrected by the optimiser alone (not in
     the paper, which keeps the 3DGS rates: 1.0; 4.0 measured +0.10 to +0.65 dB at 2000 steps on fern,
     dtu_scan24 and lego, docs/results.md). `scales_lr_scale` does the same for the (log) scales: the
-    init's sizes are estimates from the sample density that the run corrects (1.0 = the paper; 4.0 measured
-    +0.9 dB on dtu_scan24 at 2000 steps, docs/results.md).
+    init's sizes are estimates from the sample density that the run corrects (1.0 = the paper; 8.0 measured
+    +1.1 dB on dtu_scan24 at 2000 steps and the 3DGS final at step 460 instead of 1400, docs/results.md).
     `compact_every` > 1 prunes lazily (edgs.train.inert): the same run bit for bit, without copying every
     parameter and Adam moment at each prune; 1 copies them at once (eager).
     """
@@ -81,7 +81,7 @@ class EdgsScheduleConfig:
     opacity_decay_until: int = 15_000
     means_lr_cap_until: int = 8_000
     sh_lr_scale: float = 4.0
-    scales_lr_scale: float = 4.0
+    scales_lr_scale: float = 8.0
     compact_every: int = 50  # lazy pruning: pruned Gaussians stay as inert rows for up to this many steps
 
 
@@ -263,7 +263,9 @@ def merge(config, overrides: dict, where: str = "config"):
     """A copy of dataclass `config` with the nested `overrides` applied (unknown keys raise)."""
     if not isinstance(overrides, dict):
         raise EdgsError(f"{where}: expected a mapping, got {type(overrides).__name__}")
-    known = {f.name for f in dataclasses.fields(config)}
+    types = {f.name: f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+             for f in dataclasses.fields(config)}
+    known = set(types)
     unknown = sorted(set(overrides) - known)
     if unknown:
         raise EdgsError(f"{where}: unknown key(s) {', '.join(unknown)} for {type(config).__name__}")
@@ -272,9 +274,33 @@ def merge(config, overrides: dict, where: str = "config"):
         current = getattr(config, name)
         if dataclasses.is_dataclass(current) and isinstance(value, dict):
             changes[name] = merge(current, value, f"{where}.{name}")
+        elif isinstance(config, InitSpec) and name == "edgs" and isinstance(value, dict):
+            changes[name] = {**current, **_init_overrides(value, f"{where}.{name}")}
         else:
-            changes[name] = value
+            changes[name] = _typed(value, types[name], f"{where}.{name}")
     return dataclasses.replace(config, **changes)
+
+
+def _init_overrides(overrides: dict, where: str) -> dict:
+    """init.edgs overrides checked against edgs.init.config.InitConfig: its keys, typed as its fields."""
+    from edgs.init.config import InitConfig
+
+    checked = merge(InitConfig(), overrides, where)
+    return {name: getattr(checked, name) for name in overrides}
+
+
+def _typed(value, annotation: str, where: str):
+    """`value` for a field whose annotation reads `annotation` ("float", "int | None"): numbers
+    that YAML 1.1 reads as strings ("8e-05") become floats; other strings for a number field raise."""
+    if not isinstance(value, str) or annotation.split("|")[0].strip() not in ("float", "int"):
+        return value
+    try:
+        number = float(value)
+    except ValueError:
+        raise EdgsError(f"{where}: expected a number, got {value!r}") from None
+    if annotation.startswith("int"):
+        raise EdgsError(f"{where}: expected an integer, got {value!r}")
+    return number
 
 
 def save_config(config: TrainConfig, path: str | Path) -> None:
