@@ -186,3 +186,18 @@ def test_batched_runs_keep_coarse_to_fine_and_the_time_budget(tiny_scene, tmp_pa
     for name, p in plain.params.items():  # the probe's batch steps left no trace
         assert torch.equal(p, budgeted.params[name]), name
     assert metrics["steps"] == 24 and math.isfinite(metrics["test"]["psnr"])
+
+
+def test_edgs_position_rate_follows_means_lr_scale_at_every_step(tiny_scene, tmp_path):
+    """strategy.edgs.means_lr_scale multiplies the whole position schedule of an EDGS run (the EDGS cap
+    included): the trainer's per-step rate and its optimiser's initial rate."""
+    rates = {}
+    for scale in (1.0, 2.5):
+        cfg = _config(tmp_path, f"m{scale}", steps=30, scale_schedule=True,
+                      strategy={"name": "edgs", "edgs": {"means_lr_scale": scale}})
+        trainer = _trainer(cfg, tiny_scene)
+        rates[scale] = [trainer.means_lr(step) for step in (0, 3, 7, 20, 29)]
+        assert trainer.state.optimizers["means"].param_groups[0]["lr"] == pytest.approx(
+            scale * cfg.optim.means_lr * trainer.extent)
+    assert rates[1.0][0] == rates[1.0][2] > rates[1.0][3] > rates[1.0][4]  # capped for 8000/30000 of the steps
+    np.testing.assert_allclose(rates[2.5], 2.5 * np.array(rates[1.0]), rtol=1e-12)

@@ -232,7 +232,7 @@ def test_knn_scales_match_a_brute_force_reference():
 
 def test_edgs_trains_colours_and_scales_at_its_scaled_rates_and_the_others_at_3dgs_rates():
     """strategy.edgs.sh_lr_scale multiplies sh0/shN learning rates of EDGS runs only, scales_lr_scale their
-    scales' rate (1.0: the 3DGS rates)."""
+    scales' rate, means_lr_scale their positions' (1.0: the 3DGS rates)."""
     import pytest
     import torch
 
@@ -249,12 +249,18 @@ def test_edgs_trains_colours_and_scales_at_its_scaled_rates_and_the_others_at_3d
 
     edgs = lrs(merge(base, {"strategy": {"name": "edgs"}}))
     gs = lrs(merge(base, {"strategy": {"name": "3dgs"}}))
-    paper = lrs(merge(base, {"strategy": {"name": "edgs", "edgs": {"sh_lr_scale": 1.0, "scales_lr_scale": 1.0}}}))
+    paper = lrs(merge(base, {"strategy": {"name": "edgs", "edgs": {"sh_lr_scale": 1.0, "scales_lr_scale": 1.0,
+                                                                   "means_lr_scale": 1.0}}}))
     assert edgs["sh0"] == pytest.approx(4 * 2.5e-3) and edgs["shN"] == pytest.approx(4 * 2.5e-3 / 20)
     assert edgs["scales"] == pytest.approx(8 * 5e-3)
     assert gs["sh0"] == paper["sh0"] == 2.5e-3 and gs["shN"] == paper["shN"] == 2.5e-3 / 20
     assert gs["scales"] == paper["scales"] == 5e-3
-    assert all(edgs[k] == gs[k] == paper[k] for k in PARAM_NAMES if k not in ("sh0", "shN", "scales"))
-    for name in ("sh_lr_scale", "scales_lr_scale"):
+    assert all(edgs[k] == gs[k] == paper[k] for k in PARAM_NAMES if k not in ("sh0", "shN", "scales", "means"))
+    assert gs["means"] == paper["means"] == 1.6e-4 and edgs["means"] == pytest.approx(1.5 * 1.6e-4)
+    fast = merge(base, {"strategy": {"name": "edgs", "edgs": {"means_lr_scale": 3.0}}})
+    assert lrs(fast)["means"] == pytest.approx(3 * 1.6e-4)
+    assert fast.strategy_optim().means_lr_final == pytest.approx(3 * 1.6e-6)
+    assert merge(base, {"strategy": {"name": "3dgs", "edgs": {"means_lr_scale": 3.0}}}).strategy_optim() == base.optim
+    for name in ("sh_lr_scale", "scales_lr_scale", "means_lr_scale"):
         with pytest.raises(EdgsError, match=name):
             merge(base, {"strategy": {"edgs": {name: 0.0}}}).strategy_optim()

@@ -69,6 +69,9 @@ class EdgsScheduleConfig:
     dtu_scan24 and lego, docs/results.md). `scales_lr_scale` does the same for the (log) scales: the
     init's sizes are estimates from the sample density that the run corrects (1.0 = the paper; 8.0 measured
     +1.1 dB on dtu_scan24 at 2000 steps and the 3DGS final at step 460 instead of 1400, docs/results.md).
+    `means_lr_scale` multiplies the position rates (optim.means_lr and means_lr_final; the cap above applies
+    to the multiplied schedule) of EDGS runs (1.0 = the paper; 1.5 measured +0.08 / +0.11 / -0.15 dB on
+    fern / lego / dtu_scan24 at 2000 steps, and fern at the same PSNR ~200 steps earlier, docs/results.md).
     `compact_every` > 1 prunes lazily (edgs.train.inert): the same run bit for bit, without copying every
     parameter and Adam moment at each prune; 1 copies them at once (eager).
     """
@@ -82,6 +85,7 @@ class EdgsScheduleConfig:
     means_lr_cap_until: int = 8_000
     sh_lr_scale: float = 4.0
     scales_lr_scale: float = 8.0
+    means_lr_scale: float = 1.5
     compact_every: int = 50  # lazy pruning: pruned Gaussians stay as inert rows for up to this many steps
 
 
@@ -210,17 +214,18 @@ class TrainConfig:
     eval: EvalConfig = field(default_factory=EvalConfig)
 
     def strategy_optim(self) -> OptimConfig:
-        """The learning rates the run trains with: `optim`, with EDGS's colour and scale rates multiplied by
-        strategy.edgs.sh_lr_scale and strategy.edgs.scales_lr_scale."""
+        """The learning rates the run trains with: `optim`, with EDGS's colour, scale and position rates
+        multiplied by strategy.edgs.sh_lr_scale, scales_lr_scale and means_lr_scale."""
         edgs = self.strategy.edgs
-        for name in ("sh_lr_scale", "scales_lr_scale"):
+        for name in ("sh_lr_scale", "scales_lr_scale", "means_lr_scale"):
             if not getattr(edgs, name) > 0:
                 raise EdgsError(f"config: strategy.edgs.{name} must be > 0, got {getattr(edgs, name)}")
         if self.strategy.name != "edgs":
             return self.optim
         o = self.optim
         return dataclasses.replace(o, sh0_lr=o.sh0_lr * edgs.sh_lr_scale, shN_lr=o.shN_lr * edgs.sh_lr_scale,
-                                   scales_lr=o.scales_lr * edgs.scales_lr_scale)
+                                   scales_lr=o.scales_lr * edgs.scales_lr_scale, means_lr=o.means_lr * edgs.means_lr_scale,
+                                   means_lr_final=o.means_lr_final * edgs.means_lr_scale)
 
     def scaled_step(self, reference_step: int) -> int:
         """A step threshold from the authors' 30k schedule, scaled when `scale_schedule`."""

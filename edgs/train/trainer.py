@@ -196,10 +196,11 @@ class Trainer:
     def means_lr(self, step: int) -> float:
         """Position learning rate at `step` (normalised-frame units: times the scene extent)."""
         cfg = self.config
-        decay = cfg.optim.means_lr_decay_steps
+        optim = cfg.strategy_optim()  # EDGS multiplies the position rates (strategy.edgs.means_lr_scale)
+        decay = optim.means_lr_decay_steps
         decay = cfg.steps if decay <= 0 else cfg.scaled_step(decay)
         cap = self.strategy.means_lr_cap_until
-        return self.extent * schedules.means_lr(step, cfg.optim.means_lr, cfg.optim.means_lr_final, decay, cap)
+        return self.extent * schedules.means_lr(step, optim.means_lr, optim.means_lr_final, decay, cap)
 
     def train_step(self, step: int, readout: bool = True) -> dict:
         """One optimiser + strategy step on the next batch of training views (edgs.train.step.train_step);
