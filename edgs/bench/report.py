@@ -233,7 +233,7 @@ def write_report(path: str | Path, suites: list[Suite], store: ResultStore, scen
               "thresholds of the authors' 30k-step schedule (position-LR decay, EDGS pruning / opacity decay, "
               "ADC and MCMC refine windows, opacity reset) are scaled by steps / 30000 (`scale_schedule`), the SH "
               "degree grows every 1000 x steps / 30000 steps; learning rates are the paper's except EDGS's colour and "
-              "scale rates (x4 and x8: strategy.edgs.sh_lr_scale, scales_lr_scale). Wall time includes "
+              "scale and position rates (x4, x8, x1.5: strategy.edgs.sh_lr_scale, scales_lr_scale, means_lr_scale). Wall time includes "
               "initialisation (and any harness-side init post-processing), excludes evaluation. Curves are test "
               "PSNR / SSIM on the budget's curve views (evenly spread test views) rendered in memory; final "
               "metrics use all test views (3DGS protocol). "
