@@ -40,7 +40,9 @@ def numpy_ssim(x, y):
     return (((2 * mu1 * mu2 + c1) * (2 * s12 + c2)) / ((mu1**2 + mu2**2 + c1) * (s11 + s22 + c2))).mean()
 
 
-@pytest.mark.parametrize("shape", [(1, 3, 37, 50), (2, 1, 16, 9), (3, 64, 40)])
+# widths: one 32-column block of the vertical filter plus a tail, a tail only, blocks only (64), two blocks and a
+# tail under a window taller than the image (7 rows)
+@pytest.mark.parametrize("shape", [(1, 3, 37, 50), (2, 1, 16, 9), (3, 40, 64), (1, 1, 7, 70)])
 def test_fused_ssim_matches_the_reference_and_numpy(shape):
     a, b = images(shape, torch.float64)
     x1 = a.clone().requires_grad_(True)

@@ -4,6 +4,7 @@
 // Separable filtering: a horizontal pass into scratch rows, then a vertical pass.
 #include <omp.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <vector>
@@ -35,16 +36,35 @@ template <typename T> inline void hfilter(const T* in, int W, const T g[TAPS], T
     }
 }
 
-// vertical filter of row y of plane `src` (H x W) into out.
-template <typename T> inline void vfilter(const T* src, int H, int W, int y, const T g[TAPS], T* out) {
-    for (int x = 0; x < W; ++x) out[x] = 0;
-    for (int k = 0; k < TAPS; ++k) {
-        int yy = y + k - R;
-        if (yy < 0 || yy >= H) continue;
-        const T* row = src + (int64_t)yy * W;
+// vertical filter of row y of plane `src` (H x W) into out: per block of VB columns, the taps whose rows
+// lie inside the plane accumulate in registers in tap order (the same sum, operation for operation, as
+// adding each tap's row to out in turn) and the block is stored once.
+constexpr int VB = 32;
+
+template <typename T, int N> inline void vfilter_block(const T* src, int W, int y, int k0, int k1, const T g[TAPS],
+                                                     int x0, T* out) {
+    T acc[N];
+    for (int i = 0; i < N; ++i) acc[i] = 0;
+    for (int k = k0; k < k1; ++k) {
+        const T* row = src + (int64_t)(y + k - R) * W + x0;
         const T gk = g[k];
 #pragma omp simd
-        for (int x = 0; x < W; ++x) out[x] += gk * row[x];
+        for (int i = 0; i < N; ++i) acc[i] += gk * row[i];
+    }
+    for (int i = 0; i < N; ++i) out[x0 + i] = acc[i];
+}
+
+template <typename T> inline void vfilter(const T* src, int H, int W, int y, const T g[TAPS], T* out) {
+    const int k0 = std::max(0, R - y), k1 = std::min(TAPS, H + R - y);
+    int x0 = 0;
+    for (; x0 + VB <= W; x0 += VB) vfilter_block<T, VB>(src, W, y, k0, k1, g, x0, out);
+    if (x0 == W) return;
+    for (int x = x0; x < W; ++x) out[x] = 0;  // the last columns as adding tap rows to out
+    for (int k = k0; k < k1; ++k) {
+        const T* row = src + (int64_t)(y + k - R) * W;
+        const T gk = g[k];
+#pragma omp simd
+        for (int x = x0; x < W; ++x) out[x] += gk * row[x];
     }
 }
 
