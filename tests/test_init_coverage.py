@@ -227,3 +227,46 @@ def test_knn_scale_is_capped_by_the_pixel_rule(generated):
     expected = np.minimum(torch.exp(plain.log_scales[:, 0]).double().numpy(), 0.5 * rms3)
     np.testing.assert_allclose(torch.exp(knn.log_scales[:, 0]).double().numpy(), expected, rtol=1e-4)
     assert (expected < torch.exp(plain.log_scales[:, 0]).double().numpy() - 1e-9).mean() > 0.2
+
+
+def test_flat_pixels_is_the_box_standard_deviation():
+    from edgs.init.holes import flat_pixels
+
+    rng = np.random.default_rng(3)
+    image = np.full((30, 40, 3), 0.7, np.float32)
+    image[:, 20:] = rng.random((30, 20, 3), dtype=np.float32)  # texture on the right half
+    image[5, 5] = 0.0  # one dark pixel: its 9 x 9 box is not flat
+    got = flat_pixels(image, 0.05).reshape(30, 40)
+    padded = np.pad(image.astype(np.float64), ((4, 4), (4, 4), (0, 0)), mode="edge")
+    for y, x in [(0, 0), (15, 10), (5, 9), (5, 10), (29, 15), (15, 16), (15, 25), (29, 39)]:
+        box = padded[y:y + 9, x:x + 9].reshape(-1, 3)
+        assert got[y, x] == (box.std(axis=0).mean() < 0.05), (y, x)
+    assert got[15, 8] and not got[5, 5] and not got[5, 9] and got[5, 10] and not got[15, 16] and not got[:, 24:].any()
+
+
+def test_hole_samples_on_flat_colour_take_the_knn_scale_alone(generated):
+    from edgs.gaussians import knn_scales
+    from edgs.init.pipeline import matched_gaussians
+    from edgs.init.splats import assemble
+
+    scene, _ = generated
+    base = InitConfig(num_references=2, samples_per_reference=800, fill_holes=0.5, scale_knn=0.5)
+    runs = {}
+    for tolerance in (None, 1e-12, 10.0):  # off, nothing flat, everything flat
+        cfg = dataclasses.replace(base, fill_flat_tolerance=tolerance)
+        parts, _, _ = matched_gaussians(scene, cfg, False, StageTimer())
+        runs[tolerance] = (parts, [p.scales.copy() for p in parts], assemble(parts, cfg))
+    none_parts, none_scales, none_g = runs[None]
+    assert torch.equal(runs[1e-12][2].log_scales, none_g.log_scales)  # no flat sample: the same init
+    parts, scales, g = runs[10.0]
+    hole = np.concatenate([np.arange(len(p.points)) >= p.stats["sampled"] for p in parts])
+    flat = np.concatenate(scales) == np.inf
+    assert hole.sum() > 20 and np.array_equal(flat, hole)
+    assert sum(p.stats["filled_flat"] for p in parts) == hole.sum()
+    assert torch.equal(g.means, none_g.means)
+    rms3 = knn_scales(g.means.numpy())
+    pixel_rule = np.concatenate(none_scales)
+    sigma = torch.exp(g.log_scales[:, 0]).double().numpy()
+    np.testing.assert_allclose(sigma[hole], 0.5 * rms3[hole], rtol=1e-5)
+    np.testing.assert_allclose(sigma[~hole], np.minimum(pixel_rule, 0.5 * rms3)[~hole], rtol=1e-5)
+    assert (0.5 * rms3[hole] > pixel_rule[hole] * 1.01).any()  # the rule made some of them wider

@@ -54,6 +54,9 @@ def add_parser(subparsers) -> None:
                         "nearest views (0 = the paper: none)")
     p.add_argument("--fill-colour-tolerance", type=float, default=d.fill_colour_tolerance,
                    help="mean |RGB| difference under which a view agrees with a hole sample")
+    p.add_argument("--fill-flat-tolerance", type=float, default=d.fill_flat_tolerance,
+                   help="hole samples on colour flatter than this (RGB std over 9x9 px) get splats as wide as "
+                        "the samples are apart (the kNN cap alone); 0 = the pixel rule on every hole sample")
     p.add_argument("--tau-epipolar-px", type=float, default=d.tau_epipolar_px,
                    help="also reject matches farther than this from their epipolar line (px); 0 = off (the paper)")
     p.add_argument("--consistency-views", type=int, default=d.consistency_views,
@@ -97,6 +100,7 @@ def config_from_args(args: argparse.Namespace):
         fit_sh=not args.no_sh, sh_rest_mode=args.sh_rest_mode, scale_k=args.scale_k,
         scale_knn=args.scale_knn if args.scale_knn else None, use_alpha_mask=not args.no_alpha_mask,
         fill_holes=args.fill_holes, fill_colour_tolerance=args.fill_colour_tolerance,
+        fill_flat_tolerance=args.fill_flat_tolerance or None,
         tau_epipolar_px=args.tau_epipolar_px or None, consistency_views=args.consistency_views,
         consistency_tolerance=args.consistency_tolerance, consistency_fraction=args.consistency_fraction,
         consistency_max_angle=args.consistency_max_angle,

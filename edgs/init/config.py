@@ -79,6 +79,14 @@ class InitConfig:
             (with tau_epipolar_px 0.5: dtu_scan24 25.44 -> 25.78 dB, fern 25.49 -> 25.71 dB
             at the bench budget, docs/results.md). 0 = the paper (unmatched pixels get
             nothing).
+        fill_flat_tolerance: hole samples on flat colour (RGB standard deviation over the
+            9 x 9 px box around the pixel, averaged over channels, below this) keep only the
+            kNN limit on their sigma (scale_knn x the RMS distance to the 3 nearest initial
+            points) instead of min(pixel rule, kNN): a uniform region can take splats as
+            wide as the samples are apart without blurring anything, and a sparse speckle of
+            small splats leaves it half transparent (the white backdrop of dtu_scan24).
+            Default 0.05 (bench budget, seed-matched: dtu_scan24 27.16 -> 27.42 dB, fern
+            25.99 -> 26.0x, docs/results.md). None = the pixel rule on every hole sample.
         multiview_refine: re-solve points that pass in several neighbours over all their
             views (DLT + Gauss-Newton on the pixel error). Off by default: on generated
             scenes it did not improve accuracy (94.5 % vs 94.7 % of points within 0.5 %
@@ -138,6 +146,7 @@ class InitConfig:
     fill_holes: float = 0.25
     fill_colour_tolerance: float = 0.1
     fill_gate_views: int = 48
+    fill_flat_tolerance: float | None = 0.05
     multiview_refine: bool = False
     fit_sh: bool = True
     sh_degree: int = 3
@@ -170,6 +179,7 @@ class InitConfig:
             (self.tau_epipolar_px is None or self.tau_epipolar_px > 0, "tau_epipolar_px must be > 0"),
             (self.fill_colour_tolerance > 0, "fill_colour_tolerance must be > 0"),
             (self.fill_gate_views >= 1, "fill_gate_views must be >= 1"),
+            (self.fill_flat_tolerance is None or self.fill_flat_tolerance > 0, "fill_flat_tolerance must be > 0"),
             (self.consistency_views >= 0, "consistency_views must be >= 0"),
             (self.consistency_tolerance > 0, "consistency_tolerance must be > 0"),
             (0.0 < self.consistency_fraction <= 1.0, "consistency_fraction must be in (0, 1]"),

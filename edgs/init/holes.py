@@ -35,13 +35,15 @@ from edgs.scene.cameras import Camera
 SWEEP = 16
 SWEEP_MARGIN = 1.5
 PRIOR_WEIGHT = 0.1  # colour-tolerance units per unit of |log(depth / propagated depth)|
+FLAT_WINDOW = 9  # px, the box of flat_pixels
 
 
 @dataclass
 class HoleCandidates:
     """Unmatched samples of one reference: pixels (F,) flat indices, rays (F, 3) world
     directions with unit camera depth (point = centre + z * ray), depths (F, C) candidate
-    camera depths, colours (F, 3) reference colours, focal (px) of the reference."""
+    camera depths, colours (F, 3) reference colours, focal (px) of the reference, flat (F,) bool:
+    samples on flat colour (`flat_pixels`), whose splats may grow to the samples' spacing."""
 
     pixels: np.ndarray
     rays: np.ndarray
@@ -49,6 +51,11 @@ class HoleCandidates:
     colours: np.ndarray
     centre: np.ndarray
     focal: float
+    flat: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.flat is None:
+            self.flat = np.zeros(len(self.pixels), bool)
 
     def points(self, depth: np.ndarray) -> np.ndarray:
         """(F, 3) world points at camera depths depth (F,)."""
@@ -63,13 +70,25 @@ def pixel_rays(camera: Camera, pixels: np.ndarray) -> np.ndarray:
     return rays @ camera.camera_to_world[:3, :3].T
 
 
+def flat_pixels(image: np.ndarray, tolerance: float, window: int = FLAT_WINDOW) -> np.ndarray:
+    """(H*W,) bool: pixels whose RGB standard deviation over the window x window box around them
+    (averaged over the channels; the border replicated) is below `tolerance`."""
+    rgb = np.ascontiguousarray(image[..., :3], dtype=np.float32)
+    mean = cv2.blur(rgb, (window, window), borderType=cv2.BORDER_REPLICATE)
+    mean_sq = cv2.blur(rgb * rgb, (window, window), borderType=cv2.BORDER_REPLICATE)
+    std = np.sqrt(np.maximum(mean_sq - mean * mean, 0.0)).mean(axis=-1)
+    return std.reshape(-1) < tolerance
+
+
 def hole_candidates(camera: Camera, image: np.ndarray, covered: np.ndarray, depth: np.ndarray,
-                    foreground: np.ndarray | None, count: int, rng: np.random.Generator) -> HoleCandidates:
+                    foreground: np.ndarray | None, count: int, rng: np.random.Generator,
+                    flat_tolerance: float | None = None) -> HoleCandidates:
     """Samples among the reference's unmatched pixels with their candidate depths.
 
     covered (H*W,) bool matched pixels; depth (H*W,) their camera depth (ignored elsewhere);
     foreground (H*W,) bool pixels that may get a sample (alpha mask, not the background colour) or
-    None for all; count: samples to draw.
+    None for all; count: samples to draw; flat_tolerance: mark the samples on flat colour
+    (`flat_pixels`), None = none.
     """
     from scipy import ndimage
 
@@ -86,7 +105,8 @@ def hole_candidates(camera: Camera, image: np.ndarray, covered: np.ndarray, dept
     sweep = 1.0 / np.linspace(SWEEP_MARGIN / lo, 1.0 / (SWEEP_MARGIN * hi), SWEEP)
     depths = np.concatenate([near[:, None], np.broadcast_to(sweep, (len(pix), SWEEP))], 1)
     colours = image.reshape(-1, image.shape[-1])[pix, :3].astype(np.float64)
-    return HoleCandidates(pix, pixel_rays(camera, pix), depths, colours, camera.center, mean_focal_px(camera))
+    flat = None if flat_tolerance is None else flat_pixels(image, flat_tolerance)[pix]
+    return HoleCandidates(pix, pixel_rays(camera, pix), depths, colours, camera.center, mean_focal_px(camera), flat)
 
 
 class MatchedDepth:

@@ -142,7 +142,8 @@ def fill_holes(executor, work: ReferenceWork, parts: list[ReferencePoints], gate
                progress: bool, timer: StageTimer) -> None:
     """Gate each reference's unmatched samples (holes.gate_holes, one task per reference on `executor`)
     against its `gate_views` and the z-buffers of all matched points, and append the kept ones: DC
-    colour, sigma = scale_k * depth / focal / sqrt(fill_holes). Its seconds count as "sampling"."""
+    colour, sigma = scale_k * depth / focal / sqrt(fill_holes), or no pixel-rule limit (inf: assemble's
+    kNN cap alone) for the samples on flat colour when scale_knn is set. Its seconds count as "sampling"."""
     config = work.config
     holes = {}
     with timer.stage("sampling"):
@@ -159,9 +160,12 @@ def fill_holes(executor, work: ReferenceWork, parts: list[ReferencePoints], gate
                 continue
             candidates, gate = holes[part.reference], gates[part.reference]
             z = project(work.scene.cameras[part.reference].projection, gate.points)[1]
+            scales = pixel_scale(z, candidates.focal, config.scale_k) / np.sqrt(config.fill_holes)
+            flat = candidates.flat[gate.kept] if config.scale_knn is not None else np.zeros(len(z), bool)
             part.append(candidates.pixels[gate.kept], gate.points, candidates.colours[gate.kept],
-                        pixel_scale(z, candidates.focal, config.scale_k) / np.sqrt(config.fill_holes))
-            part.stats.update({"filled": int(gate.kept.sum()), "fill_rejected": int((~gate.kept).sum())})
+                        np.where(flat, np.inf, scales))
+            part.stats.update({"filled": int(gate.kept.sum()), "fill_rejected": int((~gate.kept).sum()),
+                               "filled_flat": int(flat.sum())})
 
 
 def outside_masks(scene: Scene, points: np.ndarray) -> np.ndarray:

@@ -188,7 +188,7 @@ def hole_samples(ref_cam: Camera, image: np.ndarray, tri: dict, passes: np.ndarr
         distance = np.abs(image.reshape(-1, 3) - np.asarray(background, np.float32)).mean(1)
         wanted &= distance > config.fill_colour_tolerance
     count = int(round(config.fill_holes * matched_samples * (wanted & ~covered).sum() / max(len(cov), 1)))
-    return hole_candidates(ref_cam, image, covered, depth, wanted, count, rng)
+    return hole_candidates(ref_cam, image, covered, depth, wanted, count, rng, config.fill_flat_tolerance)
 
 
 def reference_rng(seed: int, ref: int) -> np.random.Generator:

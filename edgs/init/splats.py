@@ -71,7 +71,7 @@ class ReferencePoints:
     pixels: np.ndarray          # (M,) flat pixel indices in the reference
     colors: np.ndarray          # (M, 3) reference colour
     sh: np.ndarray              # (M, 16, 3) SH coefficients (index 0 = DC)
-    scales: np.ndarray          # (M,) isotropic sigma, world units
+    scales: np.ndarray          # (M,) isotropic sigma, world units (inf: the kNN cap of assemble alone)
     neighbour_used: np.ndarray  # (M, J) bool: neighbours whose match produced the point
     stats: dict = field(default_factory=dict)
     holes: HoleCandidates | None = None  # unmatched samples waiting for `fill_holes`
@@ -95,7 +95,8 @@ class ReferencePoints:
 
 def assemble(parts: list[ReferencePoints], config: InitConfig) -> Gaussians:
     """The union over references -> Gaussians (float32, SH degree 3, identity rotation, the configured
-    opacity); with scale_knn, sigma = min(its pixel rule, scale_knn x RMS distance to 3 nearest points)."""
+    opacity); with scale_knn, sigma = min(its pixel rule, scale_knn x RMS distance to 3 nearest points)
+    (a part's inf scale: the kNN term alone, see pipeline.fill_holes)."""
     if not parts or sum(len(p.points) for p in parts) == 0:
         from edgs.errors import EdgsError
 
