@@ -98,7 +98,7 @@ def baseline_library(revision: str) -> str:
     for name in _build.SOURCES:
         proc = subprocess.run(["git", "-C", str(repo), "show", f"{revision}:edgs/render/csrc/{name}"],
                               capture_output=True)
-        if proc.returncode != 0 and name == "composite_avx512.h":  # older than the AVX-512 loops: unused there
+        if proc.returncode != 0 and name in ("composite_avx512.h", "project_lanes.h"):  # older: unused there
             proc = subprocess.CompletedProcess(proc.args, 0, b"", b"")
         if proc.returncode != 0:
             raise SystemExit(f"--baseline {revision}: cannot read edgs/render/csrc/{name} there "

@@ -19,12 +19,15 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-SOURCES = ("raster.cpp", "project.h", "composite_avx512.h", "ssim.cpp")
+SOURCES = ("raster.cpp", "project.h", "project_lanes.h", "composite_avx512.h", "ssim.cpp")
 FLAGS = ("-O3", "-march=native", "-fopenmp", "-shared", "-fPIC", "-std=c++17", "-fno-math-errno", "-fno-trapping-math")
 LIB_NAME = "libedgs_kernels.so"
 # The portable compositing loops instead of the AVX-512 ones (csrc/composite_avx512.h); also chosen by
 # EDGS_PORTABLE_COMPOSITING=1 in the environment. Tests build both and compare them.
 PORTABLE_COMPOSITING = ("-DEDGS_PORTABLE_COMPOSITING",)
+# The scalar float projection + SH (one Gaussian at a time, as the double path) instead of the 8-lane one
+# (csrc/project_lanes.h); also chosen by EDGS_SCALAR_PROJECTION=1 in the environment. Tests compare them.
+SCALAR_PROJECTION = ("-DEDGS_SCALAR_PROJECTION",)
 
 _state: dict = {"lib": None, "error": None}
 
@@ -119,7 +122,17 @@ def abi_signature(src_dir: Path | None = None) -> str:
 
 
 def _env_defines() -> tuple:
-    return PORTABLE_COMPOSITING if os.environ.get("EDGS_PORTABLE_COMPOSITING") else ()
+    return ((PORTABLE_COMPOSITING if os.environ.get("EDGS_PORTABLE_COMPOSITING") else ())
+            + (SCALAR_PROJECTION if os.environ.get("EDGS_SCALAR_PROJECTION") else ()))
+
+
+def _native_macros(compiler: str) -> str:
+    """The compiler's predefined macros with -march=native ("" where that fails)."""
+    try:
+        return subprocess.run([compiler, "-march=native", "-dM", "-E", "-x", "c++", os.devnull],
+                              capture_output=True, text=True, timeout=60).stdout
+    except (OSError, subprocess.SubprocessError):
+        return ""
 
 
 def compositing_path(defines: tuple | None = None, compiler: str | None = None) -> str:
@@ -129,13 +142,20 @@ def compositing_path(defines: tuple | None = None, compiler: str | None = None) 
     compiler = compiler or _compiler()
     if compiler is None or PORTABLE_COMPOSITING[0] in defines:
         return "portable"
-    try:
-        macros = subprocess.run([compiler, "-march=native", "-dM", "-E", "-x", "c++", os.devnull],
-                                capture_output=True, text=True, timeout=60).stdout
-    except (OSError, subprocess.SubprocessError):
-        return "portable"
+    macros = _native_macros(compiler)
     found = all(f"#define __{isa}__ 1" in macros for isa in ("AVX512F", "AVX512VL", "AVX512BW", "BMI2"))
     return "avx512" if found else "portable"
+
+
+def projection_path(defines: tuple | None = None, compiler: str | None = None) -> str:
+    """"lanes" where kernels built with `defines` (default: as load() builds them) project float Gaussians
+    8 at a time (csrc/project_lanes.h: the compiler targets AVX2 and FMA), else "scalar"."""
+    defines = _env_defines() if defines is None else tuple(defines)
+    compiler = compiler or _compiler()
+    if compiler is None or SCALAR_PROJECTION[0] in defines:
+        return "scalar"
+    macros = _native_macros(compiler)
+    return "lanes" if all(f"#define __{isa}__ 1" in macros for isa in ("AVX2", "FMA")) else "scalar"
 
 
 def load() -> ctypes.CDLL | None:

@@ -203,4 +203,42 @@ inline void project_one(const Camera<T>& cam, const T* mean, const T* quat, cons
     o.visible = true;
 }
 
+// SH bands 1.. kept apart from band 0 (gsplat's sh0 / shN parameters, no concatenation): coef [N, K, 3]
+// and its gradient grad (same shape); coef == nullptr when the array `sh` holds every band.
+template <typename T> struct ShRest {
+    const T* coef = nullptr;
+    int K = 0;
+    T* grad = nullptr;
+};
+
+// The inputs of project_fwd / project_bwd (raster.cpp), as the per-Gaussian and the per-block code read
+// them: N Gaussians, C cameras, sh [N, K, 3] (camera c's at c * sh_cam_stride when that is not 0) of which
+// the first nb = (sh_degree + 1)^2 bands count.
+template <typename T> struct ProjectArgs {
+    int64_t N;
+    int C;
+    const T *means, *quats, *scales, *opacities, *sh;
+    int K, sh_degree, nb;
+    int64_t sh_cam_stride;
+    const Camera<T>* cams;
+    T eps2d, near_plane, far_plane, radius_clip;
+    bool antialiased;
+    ShRest<T> rest;
+};
+
+// project_fwd's outputs, entry e = c N + g: radii [C, N, 2], means2d [C, N, 2], depths [C, N],
+// conics [C, N, 3], opac_eff [C, N], colors [C, N, 3] (or nullptr).
+template <typename T> struct ProjectOut {
+    int32_t* radii;
+    T *means2d, *depths, *conics, *opac_eff, *colors;
+};
+
+// project_bwd's inputs (the forward's radii, the outputs' gradients, shapes as ProjectOut) and outputs
+// (gradients of means [N, 3], quats [N, 4], scales [N, 3], opacities [N], sh (its shape)).
+template <typename T> struct ProjectGrads {
+    const int32_t* radii;
+    const T *v_means2d, *v_depths, *v_conics, *v_opac_eff, *v_colors;
+    T *g_means, *g_quats, *g_scales, *g_opacities, *g_sh;
+};
+
 }  // namespace edgs
