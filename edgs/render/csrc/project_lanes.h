@@ -78,7 +78,9 @@ inline void load_rows(const float* const rows[L], int len, V* out) {
         const __m256i m = first_n(n);
         for (int l = 0; l < L; ++l) r[l] = n == 8 ? _mm256_loadu_ps(rows[l] + j0) : _mm256_maskload_ps(rows[l] + j0, m);
         transpose8(r);
-        for (int j = 0; j < n; ++j) out[j0 + j] = r[j];
+        // register moves (a loop to n would become a memcpy of 8-byte words)
+        for (int j = 0; j < 8; ++j)
+            if (j < n) out[j0 + j].v = r[j];
     }
 }
 
