@@ -72,9 +72,18 @@ def edge_scene(n, seed, K, zero_scales=False):
     return {"means": means, "quats": quats, "scales": scales, "opacities": opac, "sh": sh}
 
 
-def run(s, C, settings, layout, dtype, library=None, weights_seed=7):
-    """Outputs of cpu.project and the gradients of a fixed random linear loss of them, in NAMES order
-    (absent ones as None), with the kernels of `library` (default: the package's)."""
+def loss_weights(C, n, seed=7, skip=0):
+    """Random weights [C, n, ...] of the outputs means2d, depths, conics, opacities, colors (float64); the
+    first `skip` Gaussians' are 0 and the others' those of loss_weights(C, n - skip, seed)."""
+    gen = torch.Generator().manual_seed(seed)
+    shapes = ((C, n - skip, 2), (C, n - skip), (C, n - skip, 3), (C, n - skip), (C, n - skip, 3))
+    return [torch.cat([torch.zeros(C, skip, *sh[2:], dtype=torch.float64),
+                       torch.randn(sh, generator=gen, dtype=torch.float64)], 1) for sh in shapes]
+
+
+def run(s, C, settings, layout, dtype, library=None, skip=0):
+    """Outputs of cpu.project and the gradients of a fixed random linear loss of them (loss_weights), in
+    NAMES order (absent ones as None), with the kernels of `library` (default: the package's)."""
     eps2d, radius_clip, antialiased, degree = settings
     viewmats, Ks = cameras(C)
     leaves = {k: v.to(dtype).clone().requires_grad_(True) for k, v in s.items()}
@@ -89,9 +98,8 @@ def run(s, C, settings, layout, dtype, library=None, weights_seed=7):
         out = cpu.project(leaves["means"], leaves["quats"], leaves["scales"], leaves["opacities"], sh,
                           viewmats.to(dtype), Ks.to(dtype), WIDTH, HEIGHT, eps2d, 0.01, 100.0, radius_clip,
                           antialiased, degree, sh_rest=rest)
-        gen = torch.Generator().manual_seed(weights_seed)
-        loss = sum((o * torch.randn(o.shape, generator=gen, dtype=torch.float64).to(dtype)).sum()
-                   for o in out[1:] if o is not None)
+        n = s["means"].shape[0]
+        loss = sum((o * w.to(dtype)).sum() for o, w in zip(out[1:], loss_weights(C, n, skip=skip)) if o is not None)
         wrt = [leaves[k] for k in ("means", "quats", "scales", "opacities")] + ([leaves["sh"]] if layout != "none" else [])
         grads = list(torch.autograd.grad(loss, wrt))
     if layout == "none":
@@ -190,3 +198,20 @@ def test_lanes_are_bit_identical_run_to_run_and_across_thread_counts(monkeypatch
         again = run(s, 2, (0.3, 0.0, True, 3), "split", torch.float32)
         for key, a, b in zip(NAMES, first, again):
             assert (a is None and b is None) or torch.equal(a, b), (key, threads)
+
+
+def test_a_gaussians_results_do_not_depend_on_its_index_or_on_n():
+    """Lazy pruning (edgs.train.inert) compares runs with culled rows in between against the compacted
+    arrays bit for bit: the block of 8 and the N % 8 tail must give a Gaussian the same bits."""
+    s = edge_scene(203, seed=13, K=16)
+    extra = edge_scene(5, seed=14, K=16)
+    extra["opacities"][:] = 0.0  # culled rows, as lazy pruning's inert ones
+    shifted = {k: torch.cat([extra[k], v]) for k, v in s.items()}
+    for layout in ("split", "per_camera"):
+        base = run(s, 2, (0.3, 0.0, True, 3), layout, torch.float32)
+        moved = run(shifted, 2, (0.3, 0.0, True, 3), layout, torch.float32, skip=5)
+        for i, (key, a, b) in enumerate(zip(NAMES, base, moved)):
+            if a is None:
+                continue
+            b = b[:, 5:] if i <= 5 else b[5:]
+            assert torch.equal(a, b), (layout, key)

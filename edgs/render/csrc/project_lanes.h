@@ -4,6 +4,8 @@
 // selects drop and no store writes. AoS rows move in and out through 8x8 transposes.
 // Built where the compiler targets AVX2 + FMA unless EDGS_SCALAR_PROJECTION is defined (the scalar path).
 #pragma once
+#include <vector>
+
 #include "project.h"
 
 #if defined(__AVX2__) && defined(__FMA__) && !defined(EDGS_SCALAR_PROJECTION)
@@ -484,6 +486,97 @@ inline void project_bwd_block(const ProjectArgs<float>& a, const ProjectGrads<fl
     store_block(gr.g_quats, g0, 4, g.quat);
     store_block(gr.g_scales, g0, 3, g.scale);
     _mm256_storeu_ps(gr.g_opacities + g0, g.opacity.v);
+}
+
+// ------------------------------------------------------------------------------------------
+// The last N % 8 Gaussians: run as a block of 8 on padded copies (padding lanes have opacity 0: culled),
+// so that every Gaussian goes through the same lane arithmetic whatever its index and N (lazy pruning
+// compares runs with and without inert rows bit for bit).
+// ------------------------------------------------------------------------------------------
+
+// rows first .. first + n - 1 of `cameras` arrays of rows (`row` floats each, camera c's at c * cam_stride)
+// into a zeroed block of 8 rows per camera.
+template <typename T>
+std::vector<T> padded_rows(const T* src, int64_t first, int n, int64_t row, int cameras, int64_t cam_stride) {
+    std::vector<T> out((size_t)cameras * L * row, T(0));
+    if (!src) return out;
+    for (int c = 0; c < cameras; ++c)
+        std::copy(src + c * cam_stride + first * row, src + c * cam_stride + (first + n) * row, out.begin() + (size_t)c * L * row);
+    return out;
+}
+
+// The inverse: the first n of each camera's 8 rows back to rows first .. first + n - 1.
+template <typename T>
+void unpad_rows(const std::vector<T>& block, T* dst, int64_t first, int n, int64_t row, int cameras, int64_t cam_stride) {
+    if (!dst) return;
+    for (int c = 0; c < cameras; ++c)
+        std::copy(block.begin() + (size_t)c * L * row, block.begin() + (size_t)c * L * row + n * row,
+                  dst + c * cam_stride + first * row);
+}
+
+// The inputs of Gaussians g0 .. g0 + n - 1 as a whole block (N = 8) and the ProjectArgs reading them.
+struct PaddedInputs {
+    std::vector<float> means, quats, scales, opacities, sh, rest;
+    ProjectArgs<float> args;
+    PaddedInputs(const ProjectArgs<float>& a, int64_t g0, int n) : args(a) {
+        const int sh_cams = a.sh_cam_stride ? a.C : 1;
+        means = padded_rows(a.means, g0, n, 3, 1, 0);
+        quats = padded_rows(a.quats, g0, n, 4, 1, 0);
+        scales = padded_rows(a.scales, g0, n, 3, 1, 0);
+        opacities = padded_rows(a.opacities, g0, n, 1, 1, 0);  // 0 in the padding: culled
+        sh = padded_rows(a.sh, g0, n, (int64_t)a.K * 3, sh_cams, a.sh_cam_stride);
+        rest = padded_rows(a.rest.coef, g0, n, (int64_t)a.rest.K * 3, 1, 0);
+        args.N = L;
+        args.means = means.data(), args.quats = quats.data(), args.scales = scales.data();
+        args.opacities = opacities.data();
+        args.sh = a.sh ? sh.data() : nullptr;
+        args.sh_cam_stride = a.sh_cam_stride ? (int64_t)L * a.K * 3 : 0;
+        args.rest.coef = a.rest.coef ? rest.data() : nullptr;
+        args.rest.grad = nullptr;
+    }
+};
+
+inline void project_fwd_tail(const ProjectArgs<float>& a, const ProjectOut<float>& out, int64_t g0, int n) {
+    PaddedInputs in(a, g0, n);
+    const int C = a.C;
+    std::vector<int32_t> radii((size_t)C * L * 2);
+    std::vector<float> means2d((size_t)C * L * 2), depths((size_t)C * L), conics((size_t)C * L * 3),
+        opac_eff((size_t)C * L), colors((size_t)C * L * 3);
+    project_fwd_block(in.args, {radii.data(), means2d.data(), depths.data(), conics.data(), opac_eff.data(),
+                                out.colors ? colors.data() : nullptr}, 0);
+    const int64_t N = a.N;
+    unpad_rows(radii, out.radii, g0, n, 2, C, N * 2);
+    unpad_rows(means2d, out.means2d, g0, n, 2, C, N * 2);
+    unpad_rows(depths, out.depths, g0, n, 1, C, N);
+    unpad_rows(conics, out.conics, g0, n, 3, C, N * 3);
+    unpad_rows(opac_eff, out.opac_eff, g0, n, 1, C, N);
+    unpad_rows(colors, out.colors, g0, n, 3, C, N * 3);
+}
+
+inline void project_bwd_tail(const ProjectArgs<float>& a, const ProjectGrads<float>& gr, int64_t g0, int n) {
+    PaddedInputs in(a, g0, n);
+    const int C = a.C;
+    const int64_t N = a.N, sh_row = (int64_t)a.K * 3, rest_row = (int64_t)a.rest.K * 3;
+    const int sh_cams = a.sh_cam_stride ? C : 1;
+    std::vector<int32_t> radii = padded_rows(gr.radii, g0, n, 2, C, N * 2);  // 0 in the padding: skipped
+    std::vector<float> v_means2d = padded_rows(gr.v_means2d, g0, n, 2, C, N * 2),
+                       v_depths = padded_rows(gr.v_depths, g0, n, 1, C, N),
+                       v_conics = padded_rows(gr.v_conics, g0, n, 3, C, N * 3),
+                       v_opac_eff = padded_rows(gr.v_opac_eff, g0, n, 1, C, N),
+                       v_colors = padded_rows(gr.v_colors, g0, n, 3, C, N * 3);
+    std::vector<float> g_means(L * 3), g_quats(L * 4), g_scales(L * 3), g_opacities(L),
+        g_sh((size_t)sh_cams * L * sh_row), g_rest((size_t)L * rest_row);
+    in.args.rest.grad = a.rest.grad ? g_rest.data() : nullptr;
+    ProjectGrads<float> local{radii.data(), v_means2d.data(), v_depths.data(), v_conics.data(), v_opac_eff.data(),
+                              gr.v_colors ? v_colors.data() : nullptr, g_means.data(), g_quats.data(),
+                              g_scales.data(), g_opacities.data(), gr.g_sh ? g_sh.data() : nullptr};
+    project_bwd_block(in.args, local, 0);
+    unpad_rows(g_means, gr.g_means, g0, n, 3, 1, 0);
+    unpad_rows(g_quats, gr.g_quats, g0, n, 4, 1, 0);
+    unpad_rows(g_scales, gr.g_scales, g0, n, 3, 1, 0);
+    unpad_rows(g_opacities, gr.g_opacities, g0, n, 1, 1, 0);
+    unpad_rows(g_sh, gr.g_sh, g0, n, sh_row, sh_cams, a.sh_cam_stride);
+    unpad_rows(g_rest, a.rest.grad, g0, n, rest_row, 1, 0);
 }
 
 }  // namespace lanes

@@ -253,26 +253,27 @@ ProjectArgs<T> project_args(int N, int C, const T* means, const T* quats, const 
             cams, eps2d, near_plane, far_plane, radius_clip, antialiased != 0, rest};
 }
 
-// Runs per_gaussian(g) for every g, or with the float lanes per_block(g0) for g0 = 0, 8, .. and
-// per_gaussian for the last N % 8 (the same split at every thread count: bit-identical results).
-template <typename T, typename PerGaussian, typename PerBlock>
-void for_each_gaussian(int64_t N, int nthreads, PerGaussian per_gaussian, PerBlock per_block) {
+// Runs per_gaussian(g) for every g; with the float lanes instead per_block(g0) for g0 = 0, 8, .. and
+// per_tail(g0, n) for the last n = N % 8 (each Gaussian's result independent of the thread count, of N and
+// of its index).
+template <typename T, typename PerGaussian, typename PerBlock, typename PerTail>
+void for_each_gaussian(int64_t N, int nthreads, PerGaussian per_gaussian, PerBlock per_block, PerTail per_tail) {
 #if EDGS_PROJECTION_LANES
     if constexpr (std::is_same<T, float>::value) {
-        const int64_t blocks = N / lanes::L, tail = N % lanes::L;
+        const int64_t blocks = N / lanes::L;
 #pragma omp parallel num_threads(nthreads)
         {
 #pragma omp for schedule(dynamic, 64) nowait
-            for (int64_t b = 0; b < blocks + tail; ++b) {
+            for (int64_t b = 0; b <= blocks; ++b) {
                 if (b < blocks) per_block(b * lanes::L);
-                else per_gaussian(blocks * lanes::L + (b - blocks));
+                else if (N % lanes::L) per_tail(b * lanes::L, (int)(N % lanes::L));
             }
             _mm_sfence();  // the blocks' non-temporal stores are visible before the kernel returns
         }
         return;
     }
 #endif
-    (void)per_block;
+    (void)per_block, (void)per_tail;
 #pragma omp parallel for schedule(dynamic, 512) num_threads(nthreads)
     for (int64_t g = 0; g < N; ++g) per_gaussian(g);
 }
@@ -293,6 +294,12 @@ void project_fwd(int N, int C, const T* means, const T* quats, const T* scales, 
                              if constexpr (std::is_same<T, float>::value) lanes::project_fwd_block(a, out, g0);
 #endif
                              (void)g0;
+                         },
+                         [&](int64_t g0, int n) {
+#if EDGS_PROJECTION_LANES
+                             if constexpr (std::is_same<T, float>::value) lanes::project_fwd_tail(a, out, g0, n);
+#endif
+                             (void)g0, (void)n;
                          });
 }
 
@@ -315,6 +322,12 @@ void project_bwd(int N, int C, const T* means, const T* quats, const T* scales, 
                              if constexpr (std::is_same<T, float>::value) lanes::project_bwd_block(a, gr, g0);
 #endif
                              (void)g0;
+                         },
+                         [&](int64_t g0, int n) {
+#if EDGS_PROJECTION_LANES
+                             if constexpr (std::is_same<T, float>::value) lanes::project_bwd_tail(a, gr, g0, n);
+#endif
+                             (void)g0, (void)n;
                          });
 }
 
