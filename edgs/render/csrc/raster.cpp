@@ -48,8 +48,7 @@ inline double exp_vec(double x) { return std::exp(x); }
 // ------------------------------------------------------------------------------------------
 // projection + SH
 // ------------------------------------------------------------------------------------------
-// Forward of Gaussian g in every camera (the scalar path: double, and float without the lanes or for the
-// last N % 8 Gaussians).
+// Forward of Gaussian g in every camera (the scalar path: double, and float without the lanes).
 template <typename T> void project_fwd_gaussian(const ProjectArgs<T>& a, const ProjectOut<T>& out, int64_t g) {
     const T* means = a.means;
     const int K = a.K, nb = a.nb;
