@@ -19,6 +19,8 @@ distance (in log depth) from the propagated depth wins: on texture the colours d
 textureless region (consistent at many depths) the surroundings do. A sample with no
 consistent candidate is dropped (no depth explains what the other views see). On a black-background scene, unmatched dark pixels are
 dropped the same way as soon as another view shows something bright there.
+Samples on flat colour (`flat_pixels`) are marked: their splats may grow to the samples' spacing
+(pipeline.fill_holes).
 """
 from __future__ import annotations
 
