@@ -87,7 +87,8 @@ class InitConfig:
             small splats leaves it half transparent (the white backdrop of dtu_scan24).
             Default 0.05 (bench budget, seed-matched, 2000 steps: dtu_scan24 27.16 -> 27.26 dB
             and 27.14 -> 27.55 with a second view order, reaching the 3DGS final at step ~396
-            instead of ~449; fern 25.99 -> 25.99, lego unchanged; docs/results.md). None = the
+            instead of ~449; fern 25.99 -> 25.99 with its first steps ~20 % costlier, lego unchanged;
+            docs/results.md). None = the
             pixel rule on every hole sample.
         multiview_refine: re-solve points that pass in several neighbours over all their
             views (DLT + Gauss-Newton on the pixel error). Off by default: on generated
