@@ -37,7 +37,7 @@ def test_data_factor_brings_the_long_side_near_the_target():
 def test_the_cpu_init_follows_the_image_size():
     plan = plan_run("cpu")
     refs, samples = init_size_for(plan, 480, 270, 35)
-    assert refs == 16 and abs(refs * samples - 0.4 * 480 * 270) < 16 * 100
+    assert refs == 8 and abs(refs * samples - 0.4 * 480 * 270) < 8 * 100
     small = plan_run("cpu")
     assert init_size_for(small, 480, 270, 6)[0] == 6
 
@@ -45,7 +45,7 @@ def test_the_cpu_init_follows_the_image_size():
 def test_a_longer_budget_affords_more_frames_and_references():
     long = plan_run("cpu", {"budget_seconds": 1800})
     assert long.num_frames == 120
-    assert init_size_for(long, 480, 270, 100)[0] == 48
+    assert init_size_for(long, 480, 270, 100)[0] == 24
     short = plan_run("cpu", {"budget_seconds": 120})
     assert short.num_frames == 20 and init_size_for(short, 480, 270, 100)[0] == 4
     given = plan_run("cpu", {"budget_seconds": 1800, "num_frames": 30})

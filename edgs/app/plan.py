@@ -16,7 +16,7 @@ CPU_LONG_SIDE = 512            # training resolution on a CPU, pixels (long side
 CPU_VIDEO_FRAMES = 40          # frames picked from a video on a CPU (60 on CUDA)
 CPU_SIFT_SIDE = 1024           # longest side SIFT sees on a CPU (1600 on CUDA)
 CPU_GAUSSIANS_PER_PIXEL = 0.4  # initial Gaussians per pixel of one training image on a CPU
-CPU_MAX_REFERENCES = 16      # references of the init for the 10-minute budget (scaled with the budget)
+CPU_MAX_REFERENCES = 8       # references of the init for the 10-minute budget (scaled with the budget)
 CPU_VIDEO_RENDER_FRAMES = 90
 
 
@@ -97,7 +97,7 @@ def init_size_for(plan: RunPlan, width: int, height: int, num_train: int) -> tup
     refs, samples = plan.num_references, plan.samples_per_reference
     if plan.device != "cpu":
         return refs, samples
-    if refs is None:  # 16 references for 10 minutes, in proportion to the budget (4 .. 180, the paper's)
+    if refs is None:  # 8 references for 10 minutes, in proportion to the budget (4 .. 180, the paper's)
         budget_refs = int(min(180, max(4, round(CPU_MAX_REFERENCES * budget_scale(plan)))))
         refs = max(1, min(budget_refs, num_train))
         plan.reasons.setdefault("num_references", f"CPU: {budget_refs} for the budget, {num_train} training views")

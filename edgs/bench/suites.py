@@ -115,12 +115,13 @@ class Budget:
 
 
 # One budget for the quick and the full preset (the quick preset's runs are reused by the full
-# one): 2000 steps with the authors' schedule scaled to them, EDGS init 16 references x 4000
-# samples (lego: ~43k Gaussians after the alpha-mask carving, fern ~64k, dtu_scan24 ~64k),
-# random init 20k points (lego's 3DGS baseline: the paper's 100k). docs/results.md measured
-# 1-4.5 min per run at this budget on 2 CPU cores. Curve points score up to 8 test views (all of
-# dtu_scan24's 7 and fern's 3), so that a curve ends at the final test PSNR.
-_CPU_BUDGET = dict(steps=2000, num_refs=16, matches_per_ref=4000, neighbours=2, random_points=20_000,
+# one): 2000 steps with the authors' schedule scaled to them, EDGS init 8 references x 8000
+# samples (lego ~48k Gaussians after the alpha-mask carving, fern ~74k, dtu_scan24 ~79k; against
+# 16 x 4000 the matching takes half as long and the runs reach the 3DGS final sooner on all three,
+# docs/results.md "Fewer references, more samples each"), random init 20k points (lego's 3DGS
+# baseline: the paper's 100k). 1-4 min per run on 2 CPU cores. Curve points score up to 8 test views
+# (all of dtu_scan24's 7 and fern's 3), so that a curve ends at the final test PSNR.
+_CPU_BUDGET = dict(steps=2000, num_refs=8, matches_per_ref=8000, neighbours=2, random_points=20_000,
                    eval_every=100, convergence_views=8, motion_subset=2000, motion_every=10)
 BUDGETS: dict[str, Budget] = {
     "quick": Budget(name="quick", **_CPU_BUDGET),
