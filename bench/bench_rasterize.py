@@ -83,16 +83,14 @@ def median_ms(fn, repeats: int) -> float:
     return 1e3 * statistics.median(times)
 
 
-def baseline_library(revision: str) -> str:
-    """Path of the kernel library built from `revision`'s edgs/render/csrc (git show into a temp folder)."""
+def revision_sources(revision: str):
+    """A temporary folder holding `revision`'s kernel sources (edgs/render/csrc, git show), as a Path."""
     import subprocess
     import tempfile
     from pathlib import Path
 
     from edgs.render import _build
 
-    if revision == "portable":  # this tree's kernels with the portable compositing loops (the fallback)
-        return str(_build.build_library(_build.source_dir(), defines=_build.PORTABLE_COMPOSITING))
     repo = Path(__file__).resolve().parents[1]
     folder = Path(tempfile.mkdtemp(prefix="edgs-baseline-"))
     for name in _build.SOURCES:
@@ -104,8 +102,16 @@ def baseline_library(revision: str) -> str:
             raise SystemExit(f"--baseline {revision}: cannot read edgs/render/csrc/{name} there "
                              f"({proc.stderr.decode().strip()})")
         (folder / name).write_bytes(proc.stdout)
-    from edgs.render import cpu
+    return folder
 
+
+def baseline_library(revision: str) -> str:
+    """Path of the kernel library built from `revision`'s edgs/render/csrc (git show into a temp folder)."""
+    from edgs.render import _build, cpu
+
+    if revision == "portable":  # this tree's kernels with the portable compositing loops (the fallback)
+        return str(_build.build_library(_build.source_dir(), defines=_build.PORTABLE_COMPOSITING))
+    folder = revision_sources(revision)
     theirs, ours = set(_build.abi_signature(folder).splitlines()), set(_build.abi_signature().splitlines())
     only_ours = {line for line in ours - theirs if not any(f"edgs_{k}_" in line for k in cpu.OPTIONAL_KERNELS)}
     if not theirs <= ours or only_ours:  # the optional kernels may be missing there: the bindings fall back

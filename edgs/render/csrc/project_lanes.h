@@ -1,7 +1,8 @@
 // Float projection + SH for 8 Gaussians at once (AVX2 256-bit lanes, one Gaussian per lane), forward and
-// backward: the arithmetic of project_one / sh_bases / project_bwd (raster.cpp) in the same order, with the
-// early returns turned into a visibility mask. Invisible lanes compute garbage (-fno-trapping-math) that
-// selects drop and no store writes. AoS rows move in and out through 8x8 transposes.
+// backward: the shared maths of project.h instantiated for the lane type V (with its hooks min_of / max_of /
+// sqrt_of / ceil_of / select / add_where / where / where_else, below), with project_one's early returns turned into a
+// visibility mask and the backward's branches into selects. Invisible lanes compute garbage
+// (-fno-trapping-math) that selects drop and no store writes. AoS rows move in and out through 8x8 transposes.
 // Built where the compiler targets AVX2 + FMA unless EDGS_SCALAR_PROJECTION is defined (the scalar path).
 #pragma once
 #include <vector>
@@ -45,12 +46,28 @@ inline Mask operator<(V a, V b) { return {_mm256_cmp_ps(a.v, b.v, _CMP_LT_OQ)}; 
 inline Mask operator<=(V a, V b) { return {_mm256_cmp_ps(a.v, b.v, _CMP_LE_OQ)}; }
 inline Mask operator>(V a, V b) { return {_mm256_cmp_ps(a.v, b.v, _CMP_GT_OQ)}; }
 inline Mask operator>=(V a, V b) { return {_mm256_cmp_ps(a.v, b.v, _CMP_GE_OQ)}; }
-// std::min(a, b) = b < a ? b : a and std::max(a, b) = a < b ? b : a, NaN and signed zeros included
-inline V vmin(V a, V b) { return {_mm256_min_ps(b.v, a.v)}; }
-inline V vmax(V a, V b) { return {_mm256_max_ps(b.v, a.v)}; }
-inline V vsqrt(V a) { return {_mm256_sqrt_ps(a.v)}; }
-inline V vceil(V a) { return {_mm256_round_ps(a.v, _MM_FROUND_TO_POS_INF | _MM_FROUND_NO_EXC)}; }
-inline V select(Mask m, V a, V b) { return {_mm256_blendv_ps(b.v, a.v, m.m)}; }
+// project.h's hooks for V. std::min(a, b) = b < a ? b : a and std::max(a, b) = a < b ? b : a, NaN and
+// signed zeros included.
+EDGS_INLINE V min_of(V a, V b) { return {_mm256_min_ps(b.v, a.v)}; }
+EDGS_INLINE V max_of(V a, V b) { return {_mm256_max_ps(b.v, a.v)}; }
+EDGS_INLINE V sqrt_of(V a) { return {_mm256_sqrt_ps(a.v)}; }
+EDGS_INLINE V ceil_of(V a) { return {_mm256_round_ps(a.v, _MM_FROUND_TO_POS_INF | _MM_FROUND_NO_EXC)}; }
+EDGS_INLINE V select(Mask m, V a, V b) { return {_mm256_blendv_ps(b.v, a.v, m.m)}; }
+template <typename F> EDGS_INLINE void add_where(Mask m, V& acc, F term_fn) { acc = select(m, acc + term_fn(), acc); }
+template <typename F> EDGS_INLINE void where(Mask m, F body) { body(m); }
+template <typename F, typename G> EDGS_INLINE void where_else(Mask m, F then_body, G else_body) {
+    then_body(m);
+    else_body(!m);
+}
+
+}  // namespace lanes
+
+template <> struct LaneTypes<lanes::V> {
+    using Mask = lanes::Mask;
+    using Radius = lanes::V;  // float radii (the integer cast comes at the store)
+};
+
+namespace lanes {
 
 inline __m256i first_n(int n) { return _mm256_cmpgt_epi32(_mm256_set1_epi32(n), _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7)); }
 
@@ -129,88 +146,35 @@ struct GaussiansV {
     }
 };
 
-// Projected<float> of 8 Gaussians; `visible` is the mask of project_one's return value.
-struct ProjectedV {
-    Mask visible;
-    V qn[4], qnorm, R[3][3], M[3][3], cov3[3][3], p[3], covc[3][3], J[2][3];
-    Mask clamp_x, clamp_y;
-    V tx, ty, S0[2][2], S[2][2], det0, det, comp, conic[3], mean2d[2], opac_eff, rx, ry;
-};
+using ProjectedV = Projected<V>;  // Projected<float> of 8 Gaussians; `visible` is project_one's result as a mask
 
-// min(3.33, sqrt(2 log(opac_eff / ALPHA_MIN))) per visible lane, with the scalar libm log (0 elsewhere).
+// extent_sigmas per visible lane, with the scalar libm log (0 elsewhere).
 inline V extend_of(V opac_eff, Mask visible) {
     alignas(32) float o[L], e[L];
     _mm256_store_ps(o, opac_eff.v);
     const int bits = visible.bits();
-    for (int l = 0; l < L; ++l)
-        e[l] = (bits >> l & 1) ? std::min(3.33f, std::sqrt(2 * std::log(o[l] / (float)ALPHA_MIN))) : 0.0f;
+    for (int l = 0; l < L; ++l) e[l] = (bits >> l & 1) ? extent_sigmas(o[l]) : 0.0f;
     return _mm256_load_ps(e);
 }
 
+// project_one with its early returns as the mask o.visible.
 inline void project_lanes(const Camera<float>& cam, const GaussiansV& gs, float eps2d, float near_plane,
                           float far_plane, float radius_clip, bool antialiased, ProjectedV& o) {
     o.visible = gs.opacity >= V((float)ALPHA_MIN);
-    const V* mean = gs.mean;
-    for (int i = 0; i < 3; ++i) o.p[i] = cam.R[i][0] * mean[0] + cam.R[i][1] * mean[1] + cam.R[i][2] * mean[2] + cam.t[i];
+    world_to_camera(cam, gs.mean, o.p);
     V z = o.p[2];
     o.visible = o.visible & (z >= near_plane) & (z <= far_plane);
     if (!o.visible.bits()) return;
-    o.qnorm = vsqrt(gs.quat[0] * gs.quat[0] + gs.quat[1] * gs.quat[1] + gs.quat[2] * gs.quat[2] + gs.quat[3] * gs.quat[3]);
-    V d = vmax(o.qnorm, V(1e-12f));
-    for (int i = 0; i < 4; ++i) o.qn[i] = gs.quat[i] / d;
-    quat_to_rot(o.qn, o.R);
-    for (int i = 0; i < 3; ++i)
-        for (int j = 0; j < 3; ++j) o.M[i][j] = o.R[i][j] * gs.scale[j];
-    for (int i = 0; i < 3; ++i)
-        for (int j = 0; j < 3; ++j) o.cov3[i][j] = o.M[i][0] * o.M[j][0] + o.M[i][1] * o.M[j][1] + o.M[i][2] * o.M[j][2];
-    V tmp[3][3];
-    for (int i = 0; i < 3; ++i)
-        for (int j = 0; j < 3; ++j)
-            tmp[i][j] = cam.R[i][0] * o.cov3[0][j] + cam.R[i][1] * o.cov3[1][j] + cam.R[i][2] * o.cov3[2][j];
-    for (int i = 0; i < 3; ++i)
-        for (int j = 0; j < 3; ++j)
-            o.covc[i][j] = tmp[i][0] * cam.R[j][0] + tmp[i][1] * cam.R[j][1] + tmp[i][2] * cam.R[j][2];
-    float W = (float)cam.width, H = (float)cam.height;
-    float tan_fovx = 0.5f * W / cam.fx, tan_fovy = 0.5f * H / cam.fy;
-    float lim_x_pos = (W - cam.cx) / cam.fx + 0.3f * tan_fovx;
-    float lim_x_neg = cam.cx / cam.fx + 0.3f * tan_fovx;
-    float lim_y_pos = (H - cam.cy) / cam.fy + 0.3f * tan_fovy;
-    float lim_y_neg = cam.cy / cam.fy + 0.3f * tan_fovy;
-    V x = o.p[0], y = o.p[1];
-    V rz = V(1.0f) / z, rz2 = rz * rz;
-    V xr = x * rz, yr = y * rz;
-    o.clamp_x = !((xr <= lim_x_pos) & (xr >= -lim_x_neg));
-    o.clamp_y = !((yr <= lim_y_pos) & (yr >= -lim_y_neg));
-    o.tx = z * vmin(lim_x_pos, vmax(-lim_x_neg, xr));
-    o.ty = z * vmin(lim_y_pos, vmax(-lim_y_neg, yr));
-    o.J[0][0] = cam.fx * rz; o.J[0][1] = 0.0f; o.J[0][2] = -cam.fx * o.tx * rz2;
-    o.J[1][0] = 0.0f; o.J[1][1] = cam.fy * rz; o.J[1][2] = -cam.fy * o.ty * rz2;
-    V JS[2][3];
-    for (int i = 0; i < 2; ++i)
-        for (int j = 0; j < 3; ++j) JS[i][j] = o.J[i][0] * o.covc[0][j] + o.J[i][1] * o.covc[1][j] + o.J[i][2] * o.covc[2][j];
-    for (int i = 0; i < 2; ++i)
-        for (int j = 0; j < 2; ++j) o.S0[i][j] = JS[i][0] * o.J[j][0] + JS[i][1] * o.J[j][1] + JS[i][2] * o.J[j][2];
-    o.mean2d[0] = cam.fx * x * rz + cam.cx;
-    o.mean2d[1] = cam.fy * y * rz + cam.cy;
-    o.det0 = o.S0[0][0] * o.S0[1][1] - o.S0[0][1] * o.S0[1][0];
-    o.S[0][0] = o.S0[0][0] + eps2d; o.S[0][1] = o.S0[0][1];
-    o.S[1][0] = o.S0[1][0]; o.S[1][1] = o.S0[1][1] + eps2d;
-    o.det = o.S[0][0] * o.S[1][1] - o.S[0][1] * o.S[1][0];
+    covariance_in_camera(cam, gs.quat, gs.scale, o);
+    screen_covariance(cam, eps2d, o);
     o.visible = o.visible & (o.det > 0.0f);
-    o.comp = antialiased ? vsqrt(vmax(0.0f, o.det0 / o.det)) : V(1.0f);
-    o.opac_eff = gs.opacity * o.comp;
-    V inv_det = V(1.0f) / o.det;
-    o.conic[0] = o.S[1][1] * inv_det;
-    o.conic[1] = -(o.S[0][1] + o.S[1][0]) * 0.5f * inv_det;
-    o.conic[2] = o.S[0][0] * inv_det;
+    opacity_and_conic(gs.opacity, antialiased, o);
     o.visible = o.visible & (o.opac_eff >= (float)ALPHA_MIN);
-    V extend = extend_of(o.opac_eff, o.visible);
-    o.rx = vceil(extend * vsqrt(o.S[0][0]));
-    o.ry = vceil(extend * vsqrt(o.S[1][1]));
-    o.visible = o.visible & !((o.rx <= radius_clip) & (o.ry <= radius_clip));
-    Mask off = (o.mean2d[0] + o.rx <= 0.0f) | (o.mean2d[0] - o.rx >= W) | (o.mean2d[1] + o.ry <= 0.0f) |
-               (o.mean2d[1] - o.ry >= H);
-    o.visible = o.visible & !off;
+    V extent = extend_of(o.opac_eff, o.visible);
+    o.rx = radius_of(extent, o.S[0][0]);
+    o.ry = radius_of(extent, o.S[1][1]);
+    o.visible = o.visible & !within_clip(o.rx, o.ry, radius_clip);
+    o.visible = o.visible & !off_screen(cam, o.mean2d, o.rx, o.ry);
 }
 
 // The SH coefficients of a block in lane space: index 3 k + ch (band k, channel ch), k < nb; band 0 (and
@@ -231,27 +195,11 @@ struct ShRowsV {
     }
 };
 
-// Direction from the camera centre: u (unit, or 0 at the centre), len and n = max(len, 1e-12).
-struct ViewDirV {
-    V u[3], len, n;
-    ViewDirV(const Camera<float>& cam, const V mean[3]) {
-        V d[3] = {mean[0] - cam.centre[0], mean[1] - cam.centre[1], mean[2] - cam.centre[2]};
-        len = vsqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
-        n = vmax(len, V(1e-12f));
-        for (int i = 0; i < 3; ++i) u[i] = d[i] / n;
-    }
+// Band k's coefficient of channel ch in lane space.
+struct LaneCoef {
+    const V* coef;
+    EDGS_INLINE V operator()(int k, int ch) const { return coef[3 * k + ch]; }
 };
-
-// colors[ch] = max(sum_k b_k coef[3 k + ch] + 0.5, 0)
-inline void sh_colors(int sh_degree, int nb, const ViewDirV& dir, const V* coef, V colors[3]) {
-    V b[16];
-    sh_bases(sh_degree, dir.u[0], dir.u[1], dir.u[2], b);
-    for (int ch = 0; ch < 3; ++ch) {
-        V s = 0.0f;
-        for (int k = 0; k < nb; ++k) s += b[k] * coef[3 * k + ch];
-        colors[ch] = vmax(s + 0.5f, 0.0f);
-    }
-}
 
 inline V radius_bits(V r) { return _mm256_castsi256_ps(_mm256_cvttps_epi32(r.v)); }  // (int) r, as float bits
 
@@ -288,7 +236,7 @@ inline void project_fwd_block(const ProjectArgs<float>& a, const ProjectOut<floa
                 rows.load(coef);
                 coef_camera = want;
             }
-            sh_colors(a.sh_degree, a.nb, ViewDirV(cam, gs.mean), coef, col);
+            sh_colors(a.sh_degree, a.nb, ViewDir<V>(cam, gs.mean), LaneCoef{coef}, col);
             for (int i = 0; i < 3; ++i) col[i] = select(vis, col[i], zero);
         }
         store_block(out.colors, e0, 3, col);
@@ -303,110 +251,21 @@ struct GradsV {
 };
 
 // The SH part of the backward for one camera: colour gradients -> coefficients and the mean.
-inline void sh_bwd_lanes(const ProjectArgs<float>& a, const ViewDirV& dir, const V* coef, const V vcol[3], Mask vis,
+inline void sh_bwd_lanes(const ProjectArgs<float>& a, const ViewDir<V>& dir, const V* coef, const V vcol[3], Mask vis,
                          GradsV& g) {
-    V b[16];
-    sh_bases(a.sh_degree, dir.u[0], dir.u[1], dir.u[2], b);
-    V vraw[3];
-    for (int ch = 0; ch < 3; ++ch) {
-        V s = 0.0f;
-        for (int k = 0; k < a.nb; ++k) s += b[k] * coef[3 * k + ch];
-        vraw[ch] = select(s + 0.5f >= 0.0f, vcol[ch], 0.0f);
-    }
-    V vb[16];
-    for (int k = 0; k < a.nb; ++k) {
-        vb[k] = 0.0f;
-        for (int ch = 0; ch < 3; ++ch) {
-            g.add(vis, g.coef[3 * k + ch], b[k] * vraw[ch]);
-            vb[k] += coef[3 * k + ch] * vraw[ch];
-        }
-    }
-    V vu[3] = {0.0f, 0.0f, 0.0f};
-    sh_bases_vjp(a.sh_degree, dir.u[0], dir.u[1], dir.u[2], vb, vu);
-    V dotp = vu[0] * dir.u[0] + vu[1] * dir.u[1] + vu[2] * dir.u[2];
-    const Mask away = dir.len > 1e-12f;
-    for (int i = 0; i < 3; ++i) g.add(vis, g.mean[i], select(away, (vu[i] - dir.u[i] * dotp) / dir.len, vu[i] / dir.n));
+    sh_vjp(a.sh_degree, a.nb, dir, LaneCoef{coef}, vcol, vis, [&](int k, int ch) EDGS_LAMBDA -> V& { return g.coef[3 * k + ch]; },
+           g.mean);
 }
 
-// The geometry part of the backward for one camera (project_bwd's after the SH, line for line).
+// The geometry part of the backward for one camera: project.h's geometry_vjp on the block's inputs.
 inline void geometry_bwd_lanes(const ProjectArgs<float>& a, const ProjectGrads<float>& gr, const Camera<float>& cam,
                                const GaussiansV& gs, const ProjectedV& o, int64_t e0, Mask vis, GradsV& g) {
     V vcon[3], vm2d[2];
     load_block(gr.v_conics, e0, 3, vcon);
     load_block(gr.v_means2d, e0, 2, vm2d);
-    V va = vcon[0], vbc = vcon[1], vc = vcon[2];
-    V inv_det = V(1.0f) / o.det;
-    V P[2][2] = {{o.S[1][1] * inv_det, -o.S[0][1] * inv_det}, {-o.S[1][0] * inv_det, o.S[0][0] * inv_det}};
-    V G[2][2] = {{va, vbc * 0.5f}, {vbc * 0.5f, vc}};
-    V PG[2][2], VS[2][2];
-    for (int i = 0; i < 2; ++i)
-        for (int j = 0; j < 2; ++j) PG[i][j] = P[i][0] * G[0][j] + P[i][1] * G[1][j];
-    for (int i = 0; i < 2; ++i)
-        for (int j = 0; j < 2; ++j) VS[i][j] = -(PG[i][0] * P[0][j] + PG[i][1] * P[1][j]);
-    V vo_eff = _mm256_loadu_ps(gr.v_opac_eff + e0);
-    g.add(vis, g.opacity, vo_eff * o.comp);
-    if (a.antialiased) {
-        const Mask m = o.comp > 0.0f;
-        V vcomp = gs.opacity * vo_eff;
-        V f = vcomp / (2 * o.comp);
-        V a0 = f / o.det, a1 = f * o.det0 / (o.det * o.det);
-        VS[0][0] = select(m, VS[0][0] + (a0 * o.S0[1][1] - a1 * o.S[1][1]), VS[0][0]);
-        VS[1][1] = select(m, VS[1][1] + (a0 * o.S0[0][0] - a1 * o.S[0][0]), VS[1][1]);
-        VS[0][1] = select(m, VS[0][1] + (-a0 * o.S0[1][0] + a1 * o.S[1][0]), VS[0][1]);
-        VS[1][0] = select(m, VS[1][0] + (-a0 * o.S0[0][1] + a1 * o.S[0][1]), VS[1][0]);
-    }
-    V Vcovc[3][3], VJ[2][3], VSJ[2][3];
-    for (int i = 0; i < 2; ++i)
-        for (int j = 0; j < 3; ++j) VSJ[i][j] = VS[i][0] * o.J[0][j] + VS[i][1] * o.J[1][j];
-    for (int i = 0; i < 3; ++i)
-        for (int j = 0; j < 3; ++j) Vcovc[i][j] = o.J[0][i] * VSJ[0][j] + o.J[1][i] * VSJ[1][j];
-    for (int i = 0; i < 2; ++i)
-        for (int j = 0; j < 3; ++j)
-            VJ[i][j] = 2 * (VSJ[i][0] * o.covc[0][j] + VSJ[i][1] * o.covc[1][j] + VSJ[i][2] * o.covc[2][j]);
-    V x = o.p[0], y = o.p[1], z = o.p[2];
-    V rz = V(1.0f) / z, rz2 = rz * rz, rz3 = rz2 * rz;
-    V vp[3] = {0.0f, 0.0f, 0.0f};
-    V vmx = vm2d[0], vmy = vm2d[1];
-    vp[0] += cam.fx * rz * vmx;
-    vp[1] += cam.fy * rz * vmy;
-    vp[2] += -(cam.fx * x * vmx + cam.fy * y * vmy) * rz2;
-    vp[2] += V(_mm256_loadu_ps(gr.v_depths + e0));
-    vp[0] = select(o.clamp_x, vp[0], vp[0] + -cam.fx * rz2 * VJ[0][2]);
-    vp[2] = select(o.clamp_x, vp[2] + -cam.fx * rz3 * VJ[0][2] * o.tx, vp[2]);
-    vp[1] = select(o.clamp_y, vp[1], vp[1] + -cam.fy * rz2 * VJ[1][2]);
-    vp[2] = select(o.clamp_y, vp[2] + -cam.fy * rz3 * VJ[1][2] * o.ty, vp[2]);
-    vp[2] += -cam.fx * rz2 * VJ[0][0] - cam.fy * rz2 * VJ[1][1] + 2 * cam.fx * o.tx * rz3 * VJ[0][2] +
-             2 * cam.fy * o.ty * rz3 * VJ[1][2];
-    for (int i = 0; i < 3; ++i) g.add(vis, g.mean[i], cam.R[0][i] * vp[0] + cam.R[1][i] * vp[1] + cam.R[2][i] * vp[2]);
-    V tmp[3][3], Vcov[3][3];
-    for (int i = 0; i < 3; ++i)
-        for (int j = 0; j < 3; ++j)
-            tmp[i][j] = cam.R[0][i] * Vcovc[0][j] + cam.R[1][i] * Vcovc[1][j] + cam.R[2][i] * Vcovc[2][j];
-    for (int i = 0; i < 3; ++i)
-        for (int j = 0; j < 3; ++j)
-            Vcov[i][j] = tmp[i][0] * cam.R[0][j] + tmp[i][1] * cam.R[1][j] + tmp[i][2] * cam.R[2][j];
-    V VM[3][3];
-    for (int i = 0; i < 3; ++i)
-        for (int j = 0; j < 3; ++j)
-            VM[i][j] = (Vcov[i][0] + Vcov[0][i]) * o.M[0][j] + (Vcov[i][1] + Vcov[1][i]) * o.M[1][j] +
-                       (Vcov[i][2] + Vcov[2][i]) * o.M[2][j];
-    const V* s = gs.scale;
-    V VR[3][3];
-    for (int i = 0; i < 3; ++i)
-        for (int j = 0; j < 3; ++j) VR[i][j] = VM[i][j] * s[j];
-    for (int j = 0; j < 3; ++j) g.add(vis, g.scale[j], VM[0][j] * o.R[0][j] + VM[1][j] * o.R[1][j] + VM[2][j] * o.R[2][j]);
-    V w = o.qn[0], qx = o.qn[1], qy = o.qn[2], qz = o.qn[3];
-    V vq[4];
-    vq[0] = 2 * (-qz * VR[0][1] + qy * VR[0][2] + qz * VR[1][0] - qx * VR[1][2] - qy * VR[2][0] + qx * VR[2][1]);
-    vq[1] = 2 * (qy * VR[0][1] + qz * VR[0][2] + qy * VR[1][0] - w * VR[1][2] + qz * VR[2][0] + w * VR[2][1]) -
-            4 * qx * (VR[1][1] + VR[2][2]);
-    vq[2] = 2 * (qx * VR[0][1] + w * VR[0][2] + qx * VR[1][0] + qz * VR[1][2] - w * VR[2][0] + qz * VR[2][1]) -
-            4 * qy * (VR[0][0] + VR[2][2]);
-    vq[3] = 2 * (-w * VR[0][1] + qx * VR[0][2] + w * VR[1][0] + qy * VR[1][2] + qx * VR[2][0] + qy * VR[2][1]) -
-            4 * qz * (VR[0][0] + VR[1][1]);
-    const Mask normal = o.qnorm > 1e-12f;
-    V dotq = vq[0] * o.qn[0] + vq[1] * o.qn[1] + vq[2] * o.qn[2] + vq[3] * o.qn[3];
-    for (int i = 0; i < 4; ++i) g.add(vis, g.quat[i], select(normal, (vq[i] - o.qn[i] * dotq) / o.qnorm, vq[i] / 1e-12f));
+    const V v_depth = _mm256_loadu_ps(gr.v_depths + e0), vo_eff = _mm256_loadu_ps(gr.v_opac_eff + e0);
+    geometry_vjp(cam, o, gs.scale, gs.opacity, a.antialiased, vm2d, v_depth, vcon, vo_eff, vis, g.mean, g.scale, g.quat,
+                 g.opacity);
 }
 
 // rows[l][from .. to) = 0
@@ -474,7 +333,7 @@ inline void project_bwd_block(const ProjectArgs<float>& a, const ProjectGrads<fl
                 }
                 V vcol[3];
                 load_block(gr.v_colors, e0, 3, vcol);
-                sh_bwd_lanes(a, ViewDirV(cam, gs.mean), coef, vcol, vis, g);
+                sh_bwd_lanes(a, ViewDir<V>(cam, gs.mean), coef, vcol, vis, g);
             }
             geometry_bwd_lanes(a, gr, cam, gs, o, e0, vis, g);
         }

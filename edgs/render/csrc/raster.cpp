@@ -75,32 +75,22 @@ template <typename T> void project_fwd_gaussian(const ProjectArgs<T>& a, const P
         for (int i = 0; i < 3; ++i) out.conics[3 * e + i] = o.conic[i];
         out.opac_eff[e] = o.opac_eff;
         if (out.colors) {
-            const Camera<T>& cam = a.cams[c];
-            T d[3] = {means[3 * g] - cam.centre[0], means[3 * g + 1] - cam.centre[1], means[3 * g + 2] - cam.centre[2]};
-            T n = std::max(std::sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]), (T)1e-12);
-            T b[16];
-            sh_bases(a.sh_degree, d[0] / n, d[1] / n, d[2] / n, b);
             const T* coef = a.sh + c * a.sh_cam_stride + g * (int64_t)K * 3;
             const T* rest_coef = rest.coef ? rest.coef + g * (int64_t)rest.K * 3 : nullptr;
-            for (int ch = 0; ch < 3; ++ch) {
-                T s = 0;
-                for (int k = 0; k < nb; ++k) s += b[k] * (rest_coef && k > 0 ? rest_coef[3 * (k - 1) + ch] : coef[3 * k + ch]);
-                out.colors[3 * e + ch] = std::max(s + (T)0.5, (T)0);
-            }
+            auto coef_of = [&](int k, int ch) EDGS_LAMBDA {
+                return rest_coef && k > 0 ? rest_coef[3 * (k - 1) + ch] : coef[3 * k + ch];
+            };
+            sh_colors(a.sh_degree, nb, ViewDir<T>(a.cams[c], means + 3 * g), coef_of, out.colors + 3 * e);
         }
     }
 }
 
 // Backward of Gaussian g over every camera: writes every gradient row of g.
 template <typename T> void project_bwd_gaussian(const ProjectArgs<T>& a, const ProjectGrads<T>& gr, int64_t g) {
-    const T *means = a.means, *scales = a.scales, *opacities = a.opacities, *sh = a.sh;
-    const int K = a.K, nb = a.nb, C = a.C, sh_degree = a.sh_degree;
-    const bool antialiased = a.antialiased;
-    const int64_t N = a.N, sh_cam_stride = a.sh_cam_stride;
+    const T *means = a.means, *opacities = a.opacities, *sh = a.sh;
+    const int K = a.K, C = a.C;
+    const int64_t sh_cam_stride = a.sh_cam_stride;
     const ShRest<T>& rest = a.rest;
-    const int32_t* radii = gr.radii;
-    const T *v_means2d = gr.v_means2d, *v_depths = gr.v_depths, *v_conics = gr.v_conics;
-    const T *v_opac_eff = gr.v_opac_eff, *v_colors = gr.v_colors;
     T* g_sh = gr.g_sh;
     T gm[3] = {0, 0, 0}, gq[4] = {0, 0, 0, 0}, gs[3] = {0, 0, 0}, go = 0;
     Projected<T> o;
@@ -110,133 +100,27 @@ template <typename T> void project_bwd_gaussian(const ProjectArgs<T>& a, const P
             std::fill_n(g_sh + c * sh_cam_stride + g * (int64_t)K * 3, (int64_t)K * 3, (T)0);
     if (rest.grad) std::fill_n(rest.grad + g * (int64_t)rest.K * 3, (int64_t)rest.K * 3, (T)0);
     for (int c = 0; c < C; ++c) {
-        int64_t e = (int64_t)c * N + g;
-        if (radii[2 * e] <= 0 && radii[2 * e + 1] <= 0) continue;
+        int64_t e = (int64_t)c * a.N + g;
+        if (gr.radii[2 * e] <= 0 && gr.radii[2 * e + 1] <= 0) continue;
         const Camera<T>& cam = a.cams[c];
-        project_one(cam, means + 3 * g, a.quats + 4 * g, scales + 3 * g, opacities[g], a.eps2d, a.near_plane,
+        project_one(cam, means + 3 * g, a.quats + 4 * g, a.scales + 3 * g, opacities[g], a.eps2d, a.near_plane,
                     a.far_plane, a.radius_clip, a.antialiased, o);
         if (!o.visible) continue;
-        // colours (SH) -> direction and coefficients
-        if (v_colors && sh) {
-            T d[3] = {means[3 * g] - cam.centre[0], means[3 * g + 1] - cam.centre[1],
-                      means[3 * g + 2] - cam.centre[2]};
-            T len = std::sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
-            T n = std::max(len, (T)1e-12);
-            T u[3] = {d[0] / n, d[1] / n, d[2] / n};
-            T b[16];
-            sh_bases(sh_degree, u[0], u[1], u[2], b);
+        if (gr.v_colors && sh) {  // colours (SH) -> direction and coefficients
             const T* coef0 = sh + c * sh_cam_stride + g * (int64_t)K * 3;
             T* gcoef0 = g_sh + c * sh_cam_stride + g * (int64_t)K * 3;
             const T* rest_coef = rest.coef ? rest.coef + g * (int64_t)rest.K * 3 : nullptr;
             T* rest_grad = rest.coef ? rest.grad + g * (int64_t)rest.K * 3 : nullptr;
-            auto coef_of = [&](int k) { return rest_coef && k > 0 ? rest_coef + 3 * (k - 1) : coef0 + 3 * k; };
-            auto grad_of = [&](int k) { return rest_grad && k > 0 ? rest_grad + 3 * (k - 1) : gcoef0 + 3 * k; };
-            T vraw[3];
-            for (int ch = 0; ch < 3; ++ch) {
-                T s = 0;
-                for (int k = 0; k < nb; ++k) s += b[k] * coef_of(k)[ch];
-                vraw[ch] = (s + (T)0.5 >= 0) ? v_colors[3 * e + ch] : (T)0;
-            }
-            T vb[16];
-            for (int k = 0; k < nb; ++k) {
-                vb[k] = 0;
-                for (int ch = 0; ch < 3; ++ch) {
-                    grad_of(k)[ch] += b[k] * vraw[ch];
-                    vb[k] += coef_of(k)[ch] * vraw[ch];
-                }
-            }
-            T vu[3] = {0, 0, 0};
-            sh_bases_vjp(sh_degree, u[0], u[1], u[2], vb, vu);
-            if (len > (T)1e-12) {
-                T dotp = vu[0] * u[0] + vu[1] * u[1] + vu[2] * u[2];
-                for (int i = 0; i < 3; ++i) gm[i] += (vu[i] - u[i] * dotp) / len;
-            } else {
-                for (int i = 0; i < 3; ++i) gm[i] += vu[i] / n;
-            }
+            auto coef_of = [&](int k, int ch) EDGS_LAMBDA {
+                return (rest_coef && k > 0 ? rest_coef + 3 * (k - 1) : coef0 + 3 * k)[ch];
+            };
+            auto coef_grad = [&](int k, int ch) EDGS_LAMBDA -> T& {
+                return (rest_grad && k > 0 ? rest_grad + 3 * (k - 1) : gcoef0 + 3 * k)[ch];
+            };
+            sh_vjp(a.sh_degree, a.nb, ViewDir<T>(cam, means + 3 * g), coef_of, gr.v_colors + 3 * e, Always{}, coef_grad, gm);
         }
-        // conic (inverse of blurred S) -> S
-        T va = v_conics[3 * e], vbc = v_conics[3 * e + 1], vc = v_conics[3 * e + 2];
-        T inv_det = 1 / o.det;
-        T P[2][2] = {{o.S[1][1] * inv_det, -o.S[0][1] * inv_det}, {-o.S[1][0] * inv_det, o.S[0][0] * inv_det}};
-        T G[2][2] = {{va, vbc * (T)0.5}, {vbc * (T)0.5, vc}};
-        T PG[2][2], VS[2][2];
-        for (int i = 0; i < 2; ++i)
-            for (int j = 0; j < 2; ++j) PG[i][j] = P[i][0] * G[0][j] + P[i][1] * G[1][j];
-        for (int i = 0; i < 2; ++i)
-            for (int j = 0; j < 2; ++j) VS[i][j] = -(PG[i][0] * P[0][j] + PG[i][1] * P[1][j]);
-        // effective opacity = opacity * compensation
-        T vo_eff = v_opac_eff[e];
-        go += vo_eff * o.comp;
-        if (antialiased && o.comp > 0) {
-            T vcomp = opacities[g] * vo_eff;
-            T f = vcomp / (2 * o.comp);
-            T a0 = f / o.det, a1 = f * o.det0 / (o.det * o.det);
-            VS[0][0] += a0 * o.S0[1][1] - a1 * o.S[1][1];
-            VS[1][1] += a0 * o.S0[0][0] - a1 * o.S[0][0];
-            VS[0][1] += -a0 * o.S0[1][0] + a1 * o.S[1][0];
-            VS[1][0] += -a0 * o.S0[0][1] + a1 * o.S[0][1];
-        }
-        // S0 = J covc J^T
-        T Vcovc[3][3], VJ[2][3];
-        {
-            T VSJ[2][3];
-            for (int i = 0; i < 2; ++i)
-                for (int j = 0; j < 3; ++j) VSJ[i][j] = VS[i][0] * o.J[0][j] + VS[i][1] * o.J[1][j];
-            for (int i = 0; i < 3; ++i)
-                for (int j = 0; j < 3; ++j) Vcovc[i][j] = o.J[0][i] * VSJ[0][j] + o.J[1][i] * VSJ[1][j];
-            for (int i = 0; i < 2; ++i)
-                for (int j = 0; j < 3; ++j)
-                    VJ[i][j] = 2 * (VSJ[i][0] * o.covc[0][j] + VSJ[i][1] * o.covc[1][j] + VSJ[i][2] * o.covc[2][j]);
-        }
-        T x = o.p[0], y = o.p[1], z = o.p[2];
-        T rz = 1 / z, rz2 = rz * rz, rz3 = rz2 * rz;
-        T vp[3] = {0, 0, 0};
-        T vmx = v_means2d[2 * e], vmy = v_means2d[2 * e + 1];
-        vp[0] += cam.fx * rz * vmx;
-        vp[1] += cam.fy * rz * vmy;
-        vp[2] += -(cam.fx * x * vmx + cam.fy * y * vmy) * rz2;
-        vp[2] += v_depths[e];
-        if (!o.clamp_x) vp[0] += -cam.fx * rz2 * VJ[0][2];
-        else vp[2] += -cam.fx * rz3 * VJ[0][2] * o.tx;
-        if (!o.clamp_y) vp[1] += -cam.fy * rz2 * VJ[1][2];
-        else vp[2] += -cam.fy * rz3 * VJ[1][2] * o.ty;
-        vp[2] += -cam.fx * rz2 * VJ[0][0] - cam.fy * rz2 * VJ[1][1] + 2 * cam.fx * o.tx * rz3 * VJ[0][2] +
-                 2 * cam.fy * o.ty * rz3 * VJ[1][2];
-        for (int i = 0; i < 3; ++i) gm[i] += cam.R[0][i] * vp[0] + cam.R[1][i] * vp[1] + cam.R[2][i] * vp[2];
-        // covc = Rc cov3 Rc^T  ->  Vcov3 = Rc^T Vcovc Rc
-        T tmp[3][3], Vcov[3][3];
-        for (int i = 0; i < 3; ++i)
-            for (int j = 0; j < 3; ++j)
-                tmp[i][j] = cam.R[0][i] * Vcovc[0][j] + cam.R[1][i] * Vcovc[1][j] + cam.R[2][i] * Vcovc[2][j];
-        for (int i = 0; i < 3; ++i)
-            for (int j = 0; j < 3; ++j)
-                Vcov[i][j] = tmp[i][0] * cam.R[0][j] + tmp[i][1] * cam.R[1][j] + tmp[i][2] * cam.R[2][j];
-        // cov3 = M M^T, M = R diag(s)
-        T VM[3][3];
-        for (int i = 0; i < 3; ++i)
-            for (int j = 0; j < 3; ++j)
-                VM[i][j] = (Vcov[i][0] + Vcov[0][i]) * o.M[0][j] + (Vcov[i][1] + Vcov[1][i]) * o.M[1][j] +
-                           (Vcov[i][2] + Vcov[2][i]) * o.M[2][j];
-        const T* s = scales + 3 * g;
-        T VR[3][3];
-        for (int i = 0; i < 3; ++i)
-            for (int j = 0; j < 3; ++j) VR[i][j] = VM[i][j] * s[j];
-        for (int j = 0; j < 3; ++j) gs[j] += VM[0][j] * o.R[0][j] + VM[1][j] * o.R[1][j] + VM[2][j] * o.R[2][j];
-        T w = o.qn[0], qx = o.qn[1], qy = o.qn[2], qz = o.qn[3];
-        T vq[4];
-        vq[0] = 2 * (-qz * VR[0][1] + qy * VR[0][2] + qz * VR[1][0] - qx * VR[1][2] - qy * VR[2][0] + qx * VR[2][1]);
-        vq[1] = 2 * (qy * VR[0][1] + qz * VR[0][2] + qy * VR[1][0] - w * VR[1][2] + qz * VR[2][0] + w * VR[2][1]) -
-                4 * qx * (VR[1][1] + VR[2][2]);
-        vq[2] = 2 * (qx * VR[0][1] + w * VR[0][2] + qx * VR[1][0] + qz * VR[1][2] - w * VR[2][0] + qz * VR[2][1]) -
-                4 * qy * (VR[0][0] + VR[2][2]);
-        vq[3] = 2 * (-w * VR[0][1] + qx * VR[0][2] + w * VR[1][0] + qy * VR[1][2] + qx * VR[2][0] + qy * VR[2][1]) -
-                4 * qz * (VR[0][0] + VR[1][1]);
-        if (o.qnorm > (T)1e-12) {
-            T dotq = vq[0] * o.qn[0] + vq[1] * o.qn[1] + vq[2] * o.qn[2] + vq[3] * o.qn[3];
-            for (int i = 0; i < 4; ++i) gq[i] += (vq[i] - o.qn[i] * dotq) / o.qnorm;
-        } else {
-            for (int i = 0; i < 4; ++i) gq[i] += vq[i] / (T)1e-12;
-        }
+        geometry_vjp(cam, o, a.scales + 3 * g, opacities[g], a.antialiased, gr.v_means2d + 2 * e, gr.v_depths[e],
+                     gr.v_conics + 3 * e, gr.v_opac_eff[e], Always{}, gm, gs, gq, go);
     }
     for (int i = 0; i < 3; ++i) gr.g_means[3 * g + i] = gm[i];
     for (int i = 0; i < 4; ++i) gr.g_quats[4 * g + i] = gq[i];
