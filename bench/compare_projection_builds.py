@@ -41,39 +41,16 @@ sys.path.insert(0, os.path.join(HERE, ".."))
 sys.path.insert(0, HERE)
 sys.path.insert(0, os.path.join(HERE, "..", "tests"))
 from bench_rasterize import random_scene, revision_sources  # noqa: E402
-from test_render_projection_simd import CASES, cameras, edge_scene, loss_weights  # noqa: E402
+from test_render_projection_simd import CASES, NAMES, cameras, edge_scene, run  # noqa: E402
 
 from edgs.render import _build, cpu  # noqa: E402
 
-NAMES = ("radii", "means2d", "depths", "conics", "opacities", "colors",
-         "v_means", "v_quats", "v_scales", "v_opacities", "v_sh", "v_sh_rest")
-
 
 def outputs(scene, views, settings, layout, dtype, library):
-    """The projection's outputs and the gradients of a fixed random linear loss of them, in NAMES order
-    (absent ones None), on the kernels of `library`. scene: float64 dict (edge_scene's keys); views:
-    (viewmats [C,4,4], Ks [C,3,3], width, height); settings: (eps2d, radius_clip, antialiased, sh_degree)."""
-    eps2d, radius_clip, antialiased, degree = settings
-    viewmats, Ks, width, height = views
-    C, n = viewmats.shape[0], scene["means"].shape[0]
-    leaves = {k: v.to(dtype).clone().requires_grad_(True) for k, v in scene.items()}
-    sh, rest = leaves["sh"], None
-    if layout == "split":
-        sh, rest = leaves["sh"][:, :1], leaves["sh"][:, 1:]
-    elif layout == "per_camera":
-        sh = leaves["sh"][None].expand(C, -1, -1, -1)
-    elif layout == "none":
-        sh = None
-    with cpu.use_library(library):
-        out = cpu.project(leaves["means"], leaves["quats"], leaves["scales"], leaves["opacities"], sh,
-                          viewmats.to(dtype), Ks.to(dtype), width, height, eps2d, 0.01, 100.0, radius_clip,
-                          antialiased, degree, sh_rest=rest)
-        loss = sum((o * w.to(dtype)).sum() for o, w in zip(out[1:], loss_weights(C, n)) if o is not None)
-        wrt = [leaves[k] for k in ("means", "quats", "scales", "opacities")] + ([leaves["sh"]] if sh is not None else [])
-        grads = list(torch.autograd.grad(loss, wrt))
-    g_sh = grads[4] if sh is not None else None
-    split = [g_sh, None] if layout != "split" else [g_sh[:, :1], g_sh[:, 1:]]
-    return [out[0]] + [o.detach() if o is not None else None for o in out[1:]] + grads[:4] + split
+    """The projection's outputs and gradients (test_render_projection_simd.run: NAMES order, absent ones None)
+    on the kernels of `library`. scene: float64 dict (edge_scene's keys); views: (viewmats [C,4,4], Ks [C,3,3],
+    width, height); settings: (eps2d, radius_clip, antialiased, sh_degree)."""
+    return run(scene, views[0].shape[0], settings, layout, dtype, library, views=views)
 
 
 def bits(t):

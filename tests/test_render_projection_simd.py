@@ -81,11 +81,12 @@ def loss_weights(C, n, seed=7, skip=0):
                        torch.randn(sh, generator=gen, dtype=torch.float64)], 1) for sh in shapes]
 
 
-def run(s, C, settings, layout, dtype, library=None, skip=0):
+def run(s, C, settings, layout, dtype, library=None, skip=0, views=None):
     """Outputs of cpu.project and the gradients of a fixed random linear loss of them (loss_weights), in
-    NAMES order (absent ones as None), with the kernels of `library` (default: the package's)."""
+    NAMES order (absent ones as None), with the kernels of `library` (default: the package's), seen by
+    cameras(C) at WIDTH x HEIGHT or by views = (viewmats [C,4,4], Ks [C,3,3], width, height)."""
     eps2d, radius_clip, antialiased, degree = settings
-    viewmats, Ks = cameras(C)
+    viewmats, Ks, width, height = views or (*cameras(C), WIDTH, HEIGHT)
     leaves = {k: v.to(dtype).clone().requires_grad_(True) for k, v in s.items()}
     sh, rest = leaves["sh"], None
     if layout == "split":
@@ -96,7 +97,7 @@ def run(s, C, settings, layout, dtype, library=None, skip=0):
         sh = None
     with cpu.use_library(library) if library else contextlib.nullcontext():
         out = cpu.project(leaves["means"], leaves["quats"], leaves["scales"], leaves["opacities"], sh,
-                          viewmats.to(dtype), Ks.to(dtype), WIDTH, HEIGHT, eps2d, 0.01, 100.0, radius_clip,
+                          viewmats.to(dtype), Ks.to(dtype), width, height, eps2d, 0.01, 100.0, radius_clip,
                           antialiased, degree, sh_rest=rest)
         n = s["means"].shape[0]
         loss = sum((o * w.to(dtype)).sum() for o, w in zip(out[1:], loss_weights(C, n, skip=skip)) if o is not None)
