@@ -3,6 +3,9 @@ allocated once): this tree's kernels against the same sources built with -DEDGS_
 scalar float path), alternating run by run in one process; process CPU-time medians (all threads).
 
     OMP_WAIT_POLICY=PASSIVE .venv/bin/python bench/bench_projection.py [--n 100000] [--degree 3] [--repeats 21]
+    OMP_WAIT_POLICY=PASSIVE .venv/bin/python bench/bench_projection.py --baseline main
+
+--baseline REV adds git revision REV's kernels, both builds, to the rotation and prints REV / current.
 
 Scene: bench_rasterize.random_scene (SH degree 3 coefficients, one camera, 512x384); the loss gradients
 fed to the backward are all ones.
@@ -21,7 +24,7 @@ import torch  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 sys.path.insert(0, os.path.dirname(__file__))
-from bench_rasterize import random_scene  # noqa: E402
+from bench_rasterize import random_scene, revision_sources  # noqa: E402
 
 from edgs.render import _build, cpu  # noqa: E402
 
@@ -61,9 +64,14 @@ def main(argv=None):
     ap.add_argument("--n", type=int, default=100_000)
     ap.add_argument("--degree", type=int, default=3)
     ap.add_argument("--repeats", type=int, default=21)
+    ap.add_argument("--baseline", metavar="REV", help="also time git revision REV's kernels (both builds)")
     args = ap.parse_args(argv)
     libraries = {"current": _build.build_library(_build.source_dir()),
                  "scalar": _build.build_library(_build.source_dir(), defines=_build.SCALAR_PROJECTION)}
+    if args.baseline:
+        folder = revision_sources(args.baseline)
+        libraries[args.baseline] = _build.build_library(folder)
+        libraries[f"{args.baseline} scalar"] = _build.build_library(folder, defines=_build.SCALAR_PROJECTION)
     once = kernel_timer(args.n, args.degree)
     times = {k: [] for k in libraries}
     for _ in range(args.repeats + 1):
@@ -80,6 +88,11 @@ def main(argv=None):
     (sf, sb), (cf, cb) = med["scalar"], med["current"]
     print(f"scalar / current: forward {sf / cf:.2f}x, backward {sb / cb:.2f}x, forward+backward "
           f"{(sf + sb) / (cf + cb):.2f}x")
+    if args.baseline:
+        for mine, theirs in (("current", args.baseline), ("scalar", f"{args.baseline} scalar")):
+            (tf, tb), (mf, mb) = med[theirs], med[mine]
+            print(f"{theirs} / {mine}: forward {tf / mf:.3f}x, backward {tb / mb:.3f}x, forward+backward "
+                  f"{(tf + tb) / (mf + mb):.3f}x")
 
 
 if __name__ == "__main__":

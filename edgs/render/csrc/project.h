@@ -17,11 +17,13 @@
 // Always{} where the lanes pass their visibility mask. A comparison of T values is a LaneTypes<T>::Mask
 // (bool, or a lane mask).
 //
-// Every path computes the same bits as when the maths was written out in each caller (checked by
-// bench/compare_projection_builds.py): gcc's FMA contraction (-ffp-contract=fast) and its vectorisation
-// depend on how the code is laid out, so the helpers are always inlined, a term under a branch is
-// computed inside the branch (the lambdas), a sum is added where its last product is computed, and the
-// branches of the scalar code are the ones it had.
+// Every path computes the bits it did when the maths was written out in each caller (g++ 12.2,
+// -march=native; bench/compare_projection_builds.py checks it against another revision). gcc's FMA
+// contraction (-ffp-contract=fast) and its vectorisation depend on how the code is laid out, so: the
+// helpers and lambdas are always inlined; a term under a branch is computed inside it (the lambdas); a sum
+// is added where its last product is computed; the scalar code keeps its branches and plain `+=`
+// (Always{}); dot products are written out. Each of a loop-form dot, one struct for the gradient sums and a
+// masked `if (m) acc += x` inside the scalar branches changed a few gradients in the last bit.
 #pragma once
 #include <algorithm>
 #include <cmath>

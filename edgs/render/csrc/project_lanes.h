@@ -1,8 +1,9 @@
 // Float projection + SH for 8 Gaussians at once (AVX2 256-bit lanes, one Gaussian per lane), forward and
-// backward: the shared maths of project.h instantiated for the lane type V (with its hooks min_of / max_of /
-// sqrt_of / ceil_of / select / add_where / where / where_else, below), with project_one's early returns turned into a
-// visibility mask and the backward's branches into selects. Invisible lanes compute garbage
-// (-fno-trapping-math) that selects drop and no store writes. AoS rows move in and out through 8x8 transposes.
+// backward: the shared maths of project.h instantiated for the lane type V, with project_one's early
+// returns turned into a visibility mask and the backward's branches into selects (V's hooks min_of, max_of,
+// sqrt_of, ceil_of, select, add_where, where, where_else below). Invisible lanes compute garbage
+// (-fno-trapping-math) that selects drop and no store writes. AoS rows move in and out through 8x8
+// transposes.
 // Built where the compiler targets AVX2 + FMA unless EDGS_SCALAR_PROJECTION is defined (the scalar path).
 #pragma once
 #include <vector>

@@ -78,7 +78,7 @@ template <typename T> void project_fwd_gaussian(const ProjectArgs<T>& a, const P
             const T* coef = a.sh + c * a.sh_cam_stride + g * (int64_t)K * 3;
             const T* rest_coef = rest.coef ? rest.coef + g * (int64_t)rest.K * 3 : nullptr;
             auto coef_of = [&](int k, int ch) EDGS_LAMBDA {
-                return rest_coef && k > 0 ? rest_coef[3 * (k - 1) + ch] : coef[3 * k + ch];
+                return (rest_coef && k > 0 ? rest_coef + 3 * (k - 1) : coef + 3 * k)[ch];
             };
             sh_colors(a.sh_degree, nb, ViewDir<T>(a.cams[c], means + 3 * g), coef_of, out.colors + 3 * e);
         }
