@@ -1,7 +1,9 @@
 """Reference-view selection, neighbours and the sampling distribution on small arrays."""
 import numpy as np
 
-from edgs.init.neighbours import camera_distances, nearest_neighbours, select_reference_views
+from edgs.init.neighbours import (
+    camera_descriptors, camera_distances, farthest_points, nearest_neighbours, select_reference_views,
+)
 from edgs.init.sampling import pass_mask, sample_pixels, sampling_weights
 
 
@@ -20,10 +22,40 @@ def test_reference_views_budget_and_all_views_when_fewer():
     refs = select_reference_views(cams, 10, seed=3)
     assert len(refs) == 10 and len(set(refs)) == 10 and refs == sorted(refs)
     assert select_reference_views(cams, 10, seed=3) == refs  # deterministic
-    # k-means spreads the references around the ring: azimuth gaps are not tiny
-    az = np.sort([np.arctan2(cams[i].center[1], cams[i].center[0]) for i in refs])
-    gaps = np.diff(np.concatenate([az, az[:1] + 2 * np.pi]))
-    assert gaps.max() < 3.5 * (2 * np.pi / 10)
+    # both selections spread the references around the ring: azimuth gaps are not tiny
+    for method in ("farthest", "kmeans"):
+        chosen = select_reference_views(cams, 10, seed=3, method=method)
+        az = np.sort([np.arctan2(cams[i].center[1], cams[i].center[0]) for i in chosen])
+        gaps = np.diff(np.concatenate([az, az[:1] + 2 * np.pi]))
+        assert gaps.max() < 3.5 * (2 * np.pi / 10), method
+
+
+def _arc(n=25):
+    """Cameras along a 90-degree arc facing the origin (a capture with two ends)."""
+    from edgs.scene.cameras import Camera, look_at
+
+    out = []
+    for i, a in enumerate(np.radians(np.linspace(0.0, 90.0, n))):
+        centre = 3.0 * np.array([np.cos(a), np.sin(a), 0.3])
+        out.append(Camera(f"v{i}.png", 64, 48, 50.0, 50.0, 32.0, 24.0, look_at(centre, np.zeros(3))))
+    return out
+
+
+def test_farthest_point_references_take_the_ends_of_a_capture_and_fill_the_largest_gaps():
+    cams = _arc(25)
+    refs = select_reference_views(cams, 5, method="farthest")
+    assert refs[0] == 0 and refs[-1] == 24  # both ends
+    assert refs == [0, 6, 12, 18, 24]  # evenly spread on the evenly spaced arc
+    # the greedy rule against a slow reference: each pick maximises the distance to the nearest earlier pick
+    x = np.round(camera_descriptors(cams, "scale_aware"), 9)
+    picks = [int(np.argmax(((x - x.mean(0)) ** 2).sum(1)))]
+    while len(picks) < 7:
+        gap = [min(float(((x[i] - x[j]) ** 2).sum()) for j in picks) for i in range(len(x))]
+        picks.append(int(np.argmax(gap)))
+    assert farthest_points(x, 7) == sorted(picks)
+    # k-means centroids sit inside the clusters: it misses at least one end here
+    kmeans = select_reference_views(cams, 5)  # the default
+    assert kmeans[0] != 0 or kmeans[-1] != 24
 
 
 def test_frobenius_distance_is_the_matrix_norm_and_neighbours_are_nearest():

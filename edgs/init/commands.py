@@ -16,7 +16,8 @@ import numpy as np
 
 
 def add_parser(subparsers) -> None:
-    from edgs.init.config import MATCHERS, NEIGHBOUR_DISTANCES, SAMPLING_MODES, SH_REST_MODES, InitConfig
+    from edgs.init.config import (MATCHERS, NEIGHBOUR_DISTANCES, REFERENCE_SELECTIONS, SAMPLING_MODES, SH_REST_MODES,
+                                  InitConfig)
 
     d = InitConfig()
     p = subparsers.add_parser("init", help="EDGS dense initialisation: scene folder -> init.ply")
@@ -31,6 +32,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--refs", type=int, default=d.num_references, help="reference-view budget")
     p.add_argument("--neighbours", type=int, default=d.num_neighbours, help="nearest neighbours per reference")
     p.add_argument("--distance", choices=NEIGHBOUR_DISTANCES, default=d.neighbour_distance, help="camera distance")
+    p.add_argument("--reference-selection", choices=REFERENCE_SELECTIONS, default=d.reference_selection,
+                   help="how a reference budget below the training views picks them")
     p.add_argument("--samples", type=int, default=d.samples_per_reference, help="points sampled per reference")
     p.add_argument("--match-max-side", type=int, default=None, help="matcher working resolution (longest side, px; default: the training resolution)")
     p.add_argument("--tau-corr", type=float, default=d.tau_corr, help="confidence threshold")
@@ -75,7 +78,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--dinov2-weights", default=None, help="dinov2_vitl14_pretrain.pth (default: $EDGS_DINOV2_WEIGHTS or the torch hub cache)")
     p.add_argument("--point-cloud", default=None, help=".ply with colours used instead of matching (default: none, dense matching)")
     p.add_argument("--device", default=d.device, help="torch device of the matcher (RoMa)")
-    p.add_argument("--seed", type=int, default=d.seed, help="random seed of k-means and sampling")
+    p.add_argument("--seed", type=int, default=d.seed, help="random seed of sampling (and of k-means reference selection)")
     p.add_argument("--workers", type=int, default=d.workers,
                    help="match and triangulate the references on a local Dask cluster of N worker processes "
                         "(same result; needs pip install 'edgs[cluster]'; default: in this process)")
@@ -92,6 +95,7 @@ def config_from_args(args: argparse.Namespace):
     matcher = "pointcloud" if args.point_cloud and args.matcher == InitConfig().matcher else args.matcher
     return InitConfig(
         num_references=args.refs, num_neighbours=args.neighbours, neighbour_distance=args.distance,
+        reference_selection=args.reference_selection,
         matcher=matcher, match_max_side=args.match_max_side, roma_weights=args.roma_weights,
         dinov2_weights=args.dinov2_weights, point_cloud=args.point_cloud, tau_corr=args.tau_corr,
         tau_proj_ndc=args.tau_proj_ndc, tau_proj_px=args.tau_proj_px,

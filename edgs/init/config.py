@@ -17,6 +17,7 @@ from edgs.errors import EdgsError
 
 MATCHERS = ("pixelmap_dis", "dis", "roma", "pointcloud")
 NEIGHBOUR_DISTANCES = ("frobenius", "scale_aware")
+REFERENCE_SELECTIONS = ("farthest", "kmeans")
 SAMPLING_MODES = ("uniform", "confidence")
 SH_REST_MODES = ("residual", "paper")
 
@@ -34,6 +35,11 @@ class InitConfig:
             measured to cover more of the surface, see docs/performance.md) or
             "frobenius" (the paper's: Euclidean distance of flattened world-to-camera
             matrices, whose behaviour changes with the units of the scene).
+        reference_selection: how a budget below the training views picks them, in that
+            distance's descriptor space: "kmeans" (the camera nearest each k-means centroid)
+            or "farthest" (farthest-point sampling: the ends of a capture first; a better
+            step 0 and a worse end on dtu_scan24, docs/results.md "References by
+            farthest-point sampling").
     Matching:
         matcher: "pixelmap_dis" (offline default), "dis", "roma" or "pointcloud".
         match_max_side: working resolution of the matcher (longest side, px);
@@ -112,7 +118,7 @@ class InitConfig:
             with scale_knn = 0.5; neutral on fern and the generated scene). None = the
             pixel rule alone.
         opacity: initial opacity (0.5).
-        seed: random seed of k-means and sampling (each reference samples from its own
+        seed: random seed of sampling and of k-means reference selection (each reference samples from its own
             stream, derived from the seed and the reference's view index).
     Scale-out (docs/scaling.md; the result is the same, bit for bit, wherever it runs):
         workers: run the per-reference matching and triangulation on a local Dask cluster
@@ -124,6 +130,7 @@ class InitConfig:
     num_references: int = 180
     num_neighbours: int = 2
     neighbour_distance: str = "scale_aware"
+    reference_selection: str = "kmeans"
     matcher: str = "pixelmap_dis"
     match_max_side: int | None = None
     pixelmap_quality: str = "low"
@@ -169,6 +176,8 @@ class InitConfig:
             (self.matcher in MATCHERS, f"matcher must be one of {MATCHERS}, got {self.matcher!r}"),
             (self.neighbour_distance in NEIGHBOUR_DISTANCES,
              f"neighbour_distance must be one of {NEIGHBOUR_DISTANCES}, got {self.neighbour_distance!r}"),
+            (self.reference_selection in REFERENCE_SELECTIONS,
+             f"reference_selection must be one of {REFERENCE_SELECTIONS}, got {self.reference_selection!r}"),
             (self.sampling in SAMPLING_MODES, f"sampling must be one of {SAMPLING_MODES}, got {self.sampling!r}"),
             (self.sh_rest_mode in SH_REST_MODES, f"sh_rest_mode must be one of {SH_REST_MODES}"),
             (self.scale_knn is None or self.scale_knn > 0, "scale_knn must be > 0"),

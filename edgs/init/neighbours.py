@@ -1,4 +1,4 @@
-"""Reference views (k-means over camera descriptors) and their nearest neighbour views.
+"""Reference views (farthest-point sampling or k-means over camera descriptors) and their nearest neighbour views.
 
 Two camera distances:
 * "frobenius" (the paper): Euclidean distance between flattened 4x4 world-to-camera
@@ -68,18 +68,22 @@ def _kmeans(x: np.ndarray, k: int, rng: np.random.Generator, iterations: int = 5
 
 
 def select_reference_views(
-    cameras: list[Camera], budget: int, distance: str = "scale_aware", seed: int = 0
+    cameras: list[Camera], budget: int, distance: str = "scale_aware", seed: int = 0, method: str = "kmeans"
 ) -> list[int]:
     """Indices (into `cameras`) of up to `budget` reference views, sorted.
 
-    All views when there are no more than `budget`; otherwise the camera nearest each
-    k-means centroid of the camera descriptors (duplicates replaced by the next nearest
-    unused camera, so exactly `budget` views are returned).
+    All views when there are no more than `budget`; otherwise, in the space of the camera
+    descriptors, method "kmeans": the camera nearest each k-means centroid (duplicates replaced
+    by the next nearest unused camera), which leaves the ends of a capture to their neighbours,
+    or "farthest": farthest-point sampling from the camera farthest from the descriptors' mean
+    (the ends of a capture are taken first, then the largest gaps are filled).
     """
     n = len(cameras)
     if n <= budget:
         return list(range(n))
     x = np.round(camera_descriptors(cameras, distance), 9)  # ties robust to float noise
+    if method == "farthest":
+        return farthest_points(x, budget)
     centroids = _kmeans(x, budget, np.random.default_rng(seed))
     chosen: list[int] = []
     used = np.zeros(n, bool)
@@ -88,6 +92,18 @@ def select_reference_views(
         pick = next(int(i) for i in order if not used[i])
         used[pick] = True
         chosen.append(pick)
+    return sorted(chosen)
+
+
+def farthest_points(x: np.ndarray, count: int) -> list[int]:
+    """Sorted indices of `count` rows of x (N, D) by farthest-point sampling, starting from the row
+    farthest from the mean (lowest index on ties)."""
+    first = int(np.argmax(((x - x.mean(0)) ** 2).sum(1)))
+    chosen, gap = [first], ((x - x[first]) ** 2).sum(1)
+    while len(chosen) < count:
+        pick = int(np.argmax(gap))
+        chosen.append(pick)
+        gap = np.minimum(gap, ((x - x[pick]) ** 2).sum(1))
     return sorted(chosen)
 
 

@@ -71,10 +71,11 @@ def initialize(scene: Scene, config: InitConfig | None = None, progress: bool = 
 
 
 def reference_views(scene: Scene, config: InitConfig) -> list[int]:
-    """Sec. 3.2: the reference views (scene view ids, ascending), k-means over the training cameras."""
+    """Sec. 3.2: the reference views (scene view ids, ascending) among the training cameras
+    (config.reference_selection)."""
     train = list(scene.train_ids)
     chosen = select_reference_views(scene.train_cameras, config.num_references, config.neighbour_distance,
-                                    config.seed)
+                                    config.seed, config.reference_selection)
     return [train[i] for i in chosen]
 
 
