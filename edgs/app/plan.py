@@ -90,10 +90,10 @@ def data_factor_for(width: int, height: int, long_side: int | None) -> int:
 def init_size_for(plan: RunPlan, width: int, height: int, num_train: int) -> tuple[int | None, int | None]:
     """(references, samples per reference) of the EDGS init for training images of width x height.
 
-    On a CPU the init gets ~CPU_GAUSSIANS_PER_PIXEL Gaussians per pixel of one image, spread over
-    CPU_MAX_REFERENCES references for 10 minutes (more or fewer in proportion to the budget) (the step time follows the pixels and the Gaussians' overlap: fern's
-    504x378 with 74k Gaussians trains at ~0.2 s per step here); on CUDA the library's (paper) defaults.
-    Values the user gave are kept."""
+    On a CPU the init gets ~CPU_GAUSSIANS_PER_PIXEL Gaussians per pixel of one image (the step time
+    follows the pixels and the Gaussians' overlap), spread over CPU_MAX_REFERENCES references for
+    10 minutes, more or fewer in proportion to the budget (docs/results.md, "Fewer references, more
+    samples each"); on CUDA the library's (paper) defaults. Values the user gave are kept."""
     refs, samples = plan.num_references, plan.samples_per_reference
     if plan.device != "cpu":
         return refs, samples
