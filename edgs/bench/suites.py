@@ -119,7 +119,7 @@ class Budget:
 # samples (lego ~48k Gaussians after the alpha-mask carving, fern ~74k, dtu_scan24 ~79k; against
 # 16 x 4000 the matching takes half as long and the runs reach the 3DGS final sooner on all three,
 # docs/results.md "Fewer references, more samples each"), random init 20k points (lego's 3DGS
-# baseline: the paper's 100k). 1-4 min per run on 2 CPU cores. Curve points score up to 8 test views
+# baseline: the paper's 100k). 1.5-4.5 min per run on 2 CPU cores (docs/bench_init6.md). Curve points score up to 8 test views
 # (all of dtu_scan24's 7 and fern's 3), so that a curve ends at the final test PSNR.
 _CPU_BUDGET = dict(steps=2000, num_refs=8, matches_per_ref=8000, neighbours=2, random_points=20_000,
                    eval_every=100, convergence_views=8, motion_subset=2000, motion_every=10)
