@@ -194,7 +194,8 @@ def test_fill_holes_in_the_pipeline_keeps_points_near_the_true_surface(generated
     from edgs.init.pipeline import matched_gaussians
 
     scene, world = generated
-    cfg = InitConfig(num_references=3, samples_per_reference=1000, fill_holes=0.5, tau_proj_px=0.3, scale_knn=None)
+    cfg = InitConfig(num_references=3, samples_per_reference=1000, fill_holes=0.5, tau_proj_px=0.3, scale_knn=None,
+                     fill_views=0)  # the references' holes only (the other views': test_init_view_fill.py)
     parts, _, _ = matched_gaussians(scene, cfg, False, StageTimer())
     errors, filled = [], 0
     for part in parts:
@@ -216,7 +217,7 @@ def test_fill_holes_in_the_pipeline_keeps_points_near_the_true_surface(generated
 
 def test_knn_scale_is_capped_by_the_pixel_rule(generated):
     scene, _ = generated
-    cfg = InitConfig(num_references=2, samples_per_reference=800)
+    cfg = InitConfig(num_references=2, samples_per_reference=800, fill_views=0)
     plain = initialize(scene, dataclasses.replace(cfg, scale_knn=None), progress=False).gaussians
     knn = initialize(scene, dataclasses.replace(cfg, scale_knn=0.5), progress=False).gaussians
     assert torch.equal(plain.means, knn.means)

@@ -28,7 +28,9 @@ def generated():
 @pytest.fixture(scope="module")
 def init_result(generated):
     scene, _ = generated
-    return initialize(scene, InitConfig(num_references=3, samples_per_reference=3000), progress=False)
+    # the references' points and holes only: the other views' hole samples have tests of their own
+    # (test_init_view_fill.py) and, on this scene, a coarser depth (the gate's sweep) than the matches
+    return initialize(scene, InitConfig(num_references=3, samples_per_reference=3000, fill_views=0), progress=False)
 
 
 def _diag(world):
@@ -41,7 +43,8 @@ def test_points_lie_on_the_true_surface(generated, init_result):
     g = init_result.gaussians
     stats = init_result.info["per_reference"].values()
     assert sum(s["sampled"] for s in stats) == 3 * 3000  # matched samples, plus the hole fill (default on)
-    assert len(g) == 3 * 3000 + init_result.info["matching"]["filled"]
+    m = init_result.info["matching"]
+    assert len(g) == 3 * 3000 + m["filled"] and m["view_filled"] == 0
     X = g.means.double().numpy()
     d = np.abs(world.distance(X))
     assert (d < 0.005 * _diag(world)).mean() >= 0.90  # 0.5 % of the world's extent
@@ -172,14 +175,15 @@ def test_cli_writes_ply_json_and_png(generated_scene_dir, tmp_path):
 
     out = tmp_path / "init"
     rc = main(["init", str(generated_scene_dir.root / "colmap"), "--out", str(out), "--refs", "1",
-               "--neighbours", "1", "--samples", "500", "--quiet"])
+               "--neighbours", "1", "--samples", "500", "--fill-views", "0", "--quiet"])
     assert rc == 0
     summary = json.loads((out / "init.json").read_text())
     filled = summary["matching"]["filled"]
-    assert summary["num_gaussians"] == 500 + filled and "matching" in summary["seconds"]
+    assert summary["num_gaussians"] == 500 + filled and summary["config"]["fill_views"] == 0
+    assert "matching" in summary["seconds"]
     assert summary["config"]["samples_per_reference"] == 500
     g = read_ply(out / "init.ply")
-    assert len(g) == 500 + filled and g.shN.shape[1] == 15
+    assert len(g) == summary["num_gaussians"] and g.shN.shape[1] == 15
     d = np.abs(generated_scene_dir.world.distance(g.means.double().numpy()))
     lo, hi = generated_scene_dir.world.bounds
     assert np.median(d) < 0.005 * np.linalg.norm(np.asarray(hi) - np.asarray(lo))  # world frame

@@ -60,6 +60,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--fill-flat-tolerance", type=float, default=d.fill_flat_tolerance,
                    help="hole samples on colour flatter than this (RGB std over 9x9 px) get splats as wide as "
                         "the samples are apart (the kNN cap alone); 0 = the pixel rule on every hole sample")
+    p.add_argument("--fill-views", type=int, default=d.fill_views,
+                   help="then fill the pixels no initial point covers in up to N other training views, the least "
+                        "covered first (0 = off)")
     p.add_argument("--tau-epipolar-px", type=float, default=d.tau_epipolar_px,
                    help="also reject matches farther than this from their epipolar line (px); 0 = off (the paper)")
     p.add_argument("--consistency-views", type=int, default=d.consistency_views,
@@ -104,7 +107,7 @@ def config_from_args(args: argparse.Namespace):
         fit_sh=not args.no_sh, sh_rest_mode=args.sh_rest_mode, scale_k=args.scale_k,
         scale_knn=args.scale_knn if args.scale_knn else None, use_alpha_mask=not args.no_alpha_mask,
         fill_holes=args.fill_holes, fill_colour_tolerance=args.fill_colour_tolerance,
-        fill_flat_tolerance=args.fill_flat_tolerance or None,
+        fill_flat_tolerance=args.fill_flat_tolerance or None, fill_views=args.fill_views,
         tau_epipolar_px=args.tau_epipolar_px or None, consistency_views=args.consistency_views,
         consistency_tolerance=args.consistency_tolerance, consistency_fraction=args.consistency_fraction,
         consistency_max_angle=args.consistency_max_angle,
@@ -206,7 +209,8 @@ def run_init(args: argparse.Namespace) -> int:
     if m:
         print(f"  coverage {100 * m['coverage']:.1f} % of reference pixels, epipolar distance of accepted matches "
               f"median {m['epipolar_median_px']:.2f} px / p90 {m['epipolar_p90_px']:.2f} px, inconsistent {m.get('inconsistent', 0)}, "
-              f"filled {m['filled']}")
+              f"filled {m['filled']}" + (f", {m['view_filled']} more in {m['views_filled']} other views"
+                                        if m.get("views_filled") else ""))
     ran_on = result.info.get("ran_on", {})
     if ran_on.get("executor") == "dask":
         print(f"  references matched and triangulated on {ran_on['workers']} Dask workers ({ran_on['scheduler']})")

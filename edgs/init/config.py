@@ -96,6 +96,12 @@ class InitConfig:
             instead of ~449; fern 25.99 -> 25.99 with its first steps ~20 % costlier, lego unchanged;
             docs/results.md). None = the
             pixel rule on every hole sample.
+        fill_views: after the references' hole filling, up to this many other training views
+            get hole samples on the pixels no initial point covers, the view with the most
+            uncovered pixels first, while one has >= 2 % of its pixels uncovered
+            (edgs/init/coverage.py): the capture's ends that the references miss. Default 16
+            (bench budget, dtu_scan24: step-0 test PSNR 14.21 -> 15.53 dB with 15 views filled;
+            fern and lego unchanged; docs/results.md). 0 = off.
         multiview_refine: re-solve points that pass in several neighbours over all their
             views (DLT + Gauss-Newton on the pixel error). Off by default: on generated
             scenes it did not improve accuracy (94.5 % vs 94.7 % of points within 0.5 %
@@ -157,6 +163,7 @@ class InitConfig:
     fill_colour_tolerance: float = 0.1
     fill_gate_views: int = 48
     fill_flat_tolerance: float | None = 0.05
+    fill_views: int = 16
     multiview_refine: bool = False
     fit_sh: bool = True
     sh_degree: int = 3
@@ -191,6 +198,7 @@ class InitConfig:
             (self.tau_epipolar_px is None or self.tau_epipolar_px > 0, "tau_epipolar_px must be > 0"),
             (self.fill_colour_tolerance > 0, "fill_colour_tolerance must be > 0"),
             (self.fill_gate_views >= 1, "fill_gate_views must be >= 1"),
+            (self.fill_views >= 0, "fill_views must be >= 0"),
             (self.fill_flat_tolerance is None or self.fill_flat_tolerance > 0, "fill_flat_tolerance must be > 0"),
             (self.consistency_views >= 0, "consistency_views must be >= 0"),
             (self.consistency_tolerance > 0, "consistency_tolerance must be > 0"),

@@ -82,6 +82,16 @@ def flat_pixels(image: np.ndarray, tolerance: float, window: int = FLAT_WINDOW) 
     return std.reshape(-1) < tolerance
 
 
+def wanted_pixels(image: np.ndarray, foreground: np.ndarray | None, background, tolerance: float) -> np.ndarray:
+    """(H*W,) bool: pixels that need a Gaussian if nothing covers them: on the foreground (alpha mask, or all
+    when None) and farther than `tolerance` (mean |RGB|) from `background` ((3,) RGB, or None: any colour)."""
+    wanted = np.ones(image.shape[0] * image.shape[1], bool) if foreground is None else foreground.copy()
+    if background is not None:
+        distance = np.abs(image.reshape(-1, image.shape[-1])[:, :3] - np.asarray(background, np.float32)).mean(1)
+        wanted &= distance > tolerance
+    return wanted
+
+
 def hole_candidates(camera: Camera, image: np.ndarray, covered: np.ndarray, depth: np.ndarray,
                     foreground: np.ndarray | None, count: int, rng: np.random.Generator,
                     flat_tolerance: float | None = None) -> HoleCandidates:

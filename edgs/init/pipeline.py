@@ -2,7 +2,8 @@
 neighbours -> per reference: dense matches, triangulation, the sampling distribution p^i, colour, SH and
 scale of the sampled splats (edgs/init/reference.py, run as tasks by edgs/init/tasks.py: in this process,
 or on a Dask cluster with edgs/init/distributed.py) -> the union over references (edgs/init/splats.py).
-Not in the paper: hole filling (edgs/init/holes.py) and the visual-hull carving of RGBA scenes. A user
+Not in the paper: hole filling (edgs/init/holes.py, and of the views the references leave uncovered:
+edgs/init/coverage.py) and the visual-hull carving of RGBA scenes. A user
 point cloud replaces the matching altogether (edgs/init/pointcloud_path.py).
 
 Entry point for the trainer: `initialize(scene, config, progress) -> InitResult`.
@@ -16,6 +17,7 @@ import numpy as np
 
 from edgs.gaussians import Gaussians
 from edgs.init.config import InitConfig
+from edgs.init.coverage import fill_uncovered_views
 from edgs.init.neighbours import nearest_neighbours, select_reference_views
 from edgs.init.pointcloud_path import pointcloud_parts
 from edgs.init.report import matching_summary
@@ -110,6 +112,10 @@ def matched_gaussians(scene: Scene, config: InitConfig, progress: bool, timer: S
         if config.fill_holes > 0:  # not in the paper
             gate_count = min(config.fill_gate_views, len(scene.train_ids) - 1)
             fill_holes(executor, work, parts, neighbour_views(scene, refs, gate_count, config), progress, timer)
+            if config.fill_views > 0:
+                with timer.stage("sampling"):
+                    parts += fill_uncovered_views(
+                        scene, parts, lambda v: neighbour_views(scene, [v], gate_count, config)[v], background, config)
         ran_on = dict(executor.description)
     info = {"references": refs, "neighbours": {str(k): v for k, v in nbs.items()},
             "pairs_matched": len(plan.pairs()), "ran_on": ran_on}

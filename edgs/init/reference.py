@@ -19,7 +19,7 @@ import numpy as np
 from edgs.gaussians import num_sh_bases
 from edgs.init.config import InitConfig
 from edgs.init.consistency import check_views, consistent_matches
-from edgs.init.holes import HoleCandidates, hole_candidates
+from edgs.init.holes import HoleCandidates, hole_candidates, wanted_pixels
 from edgs.init.pixels import mean_focal_px, pixel_centres, sample_image
 from edgs.init.sampling import pass_mask, sample_pixels, sampling_weights
 from edgs.init.splats import ReferencePoints, dc_only, fit_sh_coefficients, fits_sh, pixel_scale
@@ -183,10 +183,7 @@ def hole_samples(ref_cam: Camera, image: np.ndarray, tri: dict, passes: np.ndarr
     cov = np.flatnonzero(covered)
     depth = np.zeros(covered.size)
     depth[cov] = project(ref_cam.projection, best_points(tri, passes, cov)[0])[1]
-    wanted = np.ones(covered.size, bool) if foreground is None else foreground.copy()
-    if background is not None:
-        distance = np.abs(image.reshape(-1, 3) - np.asarray(background, np.float32)).mean(1)
-        wanted &= distance > config.fill_colour_tolerance
+    wanted = wanted_pixels(image, foreground, background, config.fill_colour_tolerance)
     count = int(round(config.fill_holes * matched_samples * (wanted & ~covered).sum() / max(len(cov), 1)))
     return hole_candidates(ref_cam, image, covered, depth, wanted, count, rng, config.fill_flat_tolerance)
 
