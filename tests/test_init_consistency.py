@@ -93,3 +93,84 @@ def test_process_reference_samples_fewer_floating_points(generated, moved_matche
         share[views] = float((np.abs(world.distance(part.points)) > 0.01 * scene.extent).mean())
         assert (part.stats["inconsistent"] > 0) == (views > 0)
     assert share[0] > 0.25 and share[16] < 0.75 * share[0]  # (0.34 -> 0.22)
+
+
+def test_nearest_other_is_the_nearest_point_of_another_owner_in_the_cell():
+    from edgs.init.consistency import nearest_other
+
+    rng = np.random.default_rng(0)
+    cells, depth, owner = rng.integers(0, 30, 400), rng.uniform(1, 5, 400), rng.integers(0, 3, 400)
+    got = nearest_other(cells, depth, owner)
+    for i in range(400):
+        others = np.flatnonzero((cells == cells[i]) & (owner != owner[i]))
+        assert got[i] == (others[np.argmin(depth[others])] if len(others) else -1)
+
+
+def _surface_points(scene, world, view, count, rng, with_pixels=False):
+    """(count, 3) points on the true surface seen by `view` and their colours there (and the pixels)."""
+    cam = scene.cameras[view]
+    depth = world.render(cam, supersample=1)[1].reshape(-1)
+    pix = rng.choice(np.flatnonzero(np.isfinite(depth) & (depth > 0)), count, replace=False)
+    from edgs.init.holes import pixel_rays
+
+    colours = scene.image(view).reshape(-1, 3)[pix].astype(np.float64)
+    points = cam.center + pixel_rays(cam, pix) * depth[pix, None]
+    return (points, colours, pix) if with_pixels else (points, colours)
+
+
+def test_free_space_test_drops_floaters_and_keeps_true_points(generated):
+    from edgs.init.consistency import free_space_floaters
+
+    scene, world = generated
+    rng = np.random.default_rng(1)
+    refs = [scene.train_ids[i] for i in (3, 8, 13, 18)]
+    surface = [_surface_points(scene, world, r, 8000, rng) for r in refs]
+    true, true_colours = np.concatenate([p for p, _ in surface]), np.concatenate([c for _, c in surface])
+    n = len(true)
+    centre = scene.cameras[refs[0]].center
+    floaters = centre + (surface[0][0][:300] - centre) * 0.5  # on the first reference's rays, nearer: its colours
+    points = np.concatenate([true, floaters])
+    colours = np.concatenate([true_colours, surface[0][1][:300]])
+    owner = np.r_[np.repeat(np.arange(4), 8000), np.zeros(300, int)]
+    views = list(scene.train_ids)
+    cams, images = [scene.cameras[v] for v in views], [scene.image(v) for v in views]
+    bad = free_space_floaters(points, colours, owner, cams, images, 0.1, 0.25)
+    assert bad[n:].mean() > 0.6 and bad[:n].mean() < 0.01, (bad[n:].mean(), bad[:n].mean())  # (0.76, 0.0)
+    # the colour test alone (a view votes on colour wherever the point lands) rejects many more true points
+    agree, seen = colour_votes(points[:n], colours[:n], cams, [blurred(i) for i in images], 0.1)
+    assert ((seen >= 2) & (agree < 0.5 * seen)).mean() > 3 * bad[:n].mean() + 0.05  # (0.27)
+    # a single owner has no other surface to hide: nothing is condemned
+    assert not free_space_floaters(points, colours, np.zeros(len(points), int), cams, images, 0.1, 0.25).any()
+
+
+def test_drop_floaters_hands_their_pixels_to_the_hole_gate(generated):
+    from edgs.init.holes import MatchedDepth, gate_holes
+    from edgs.init.pipeline import drop_floaters
+    from edgs.init.splats import ReferencePoints
+
+    scene, world = generated
+    rng = np.random.default_rng(2)
+    refs = [scene.train_ids[i] for i in (3, 8, 13, 18)]
+    parts = []
+    for k, ref in enumerate(refs):
+        points, colours, pix = _surface_points(scene, world, ref, 8000, rng, with_pixels=True)
+        if k == 0:  # 300 of the first reference's samples float at half their depth
+            centre = scene.cameras[ref].center
+            points[:300] = centre + (points[:300] - centre) * 0.5
+        parts.append(ReferencePoints(ref, points, pix, colours.astype(np.float32), np.zeros((8000, 16, 3), np.float32),
+                                     np.ones(8000, np.float32), np.zeros((8000, 0), bool), {"sampled": 8000}))
+    before_points, before_pixels = parts[0].points.copy(), parts[0].pixels.copy()
+    drop_floaters(scene, parts, InitConfig())
+    first = parts[0]
+    assert first.stats["floaters"] > 200 and sum(p.stats["floaters"] for p in parts[1:]) < 0.01 * 24000
+    assert first.stats["sampled"] == 8000 - first.stats["floaters"] == len(first.points)
+    assert np.array_equal(first.points, before_points[np.isin(before_pixels, first.pixels)])  # the kept, in order
+    holes = first.holes
+    assert len(holes.pixels) == first.stats["floaters"] and not np.isin(holes.pixels, first.pixels).any()
+    # the hole gate puts most of them back on the true surface
+    depth = world.render(scene.cameras[refs[0]], supersample=1)[1].reshape(-1)
+    matched = MatchedDepth(scene.cameras, np.concatenate([p.points for p in parts]))
+    kept, points = gate_holes(holes, [v for v in scene.train_ids if v != refs[0]], scene.cameras, scene.image,
+                              matched, 0.1)
+    z = project(scene.cameras[refs[0]].projection, points)[1]
+    assert kept.mean() > 0.5 and np.median(np.abs(z / depth[holes.pixels[kept]] - 1)) < 0.03

@@ -42,9 +42,10 @@ def test_points_lie_on_the_true_surface(generated, init_result):
     scene, world = generated
     g = init_result.gaussians
     stats = init_result.info["per_reference"].values()
-    assert sum(s["sampled"] for s in stats) == 3 * 3000  # matched samples, plus the hole fill (default on)
+    # matched samples (less the free-space test's floaters), plus the hole fill (default on)
+    assert sum(s["sampled"] + s["floaters"] for s in stats) == 3 * 3000
     m = init_result.info["matching"]
-    assert len(g) == 3 * 3000 + m["filled"] and m["view_filled"] == 0
+    assert len(g) == 3 * 3000 - m["floaters"] + m["filled"] and m["view_filled"] == 0
     X = g.means.double().numpy()
     d = np.abs(world.distance(X))
     assert (d < 0.005 * _diag(world)).mean() >= 0.90  # 0.5 % of the world's extent
@@ -90,12 +91,14 @@ def test_gaussian_parameters(generated, init_result):
     assert torch.all(g.quats == torch.tensor([1.0, 0.0, 0.0, 0.0]))
     assert torch.allclose(g.log_scales[:, 0], g.log_scales[:, 1]) and torch.allclose(g.log_scales[:, 0], g.log_scales[:, 2])
     # sigma <= k * depth / focal in the reference view (the kNN rule may shrink it, tests/test_init_coverage.py):
-    # the first 3000 points belong to the first reference
+    # the first points are the first reference's matched samples (3000 less the free-space test's floaters)
     ref = init_result.info["references"][0]
+    n = init_result.info["per_reference"][str(ref)]["sampled"]
+    assert 2900 < n <= 3000
     cam = scene.cameras[ref]
-    _, z = cam.project(g.means[:3000].double().numpy())
+    _, z = cam.project(g.means[:n].double().numpy())
     cap = InitConfig().scale_k * z / (0.5 * (cam.fx + cam.fy))
-    sigma = torch.exp(g.log_scales[:3000, 0]).numpy()
+    sigma = torch.exp(g.log_scales[:n, 0]).numpy()
     assert np.all(sigma <= cap * (1 + 1e-4))
     assert np.isclose(sigma, cap, rtol=1e-4).mean() > 0.05
 

@@ -63,6 +63,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--fill-views", type=int, default=d.fill_views,
                    help="then fill the pixels no initial point covers in up to N other training views, the least "
                         "covered first (0 = off)")
+    p.add_argument("--free-space-fraction", type=float, default=d.free_space_fraction,
+                   help="drop matched points that this share (and >= 2) of the training views see in front of "
+                        "other references' surface in another colour (0 = off, the paper)")
     p.add_argument("--tau-epipolar-px", type=float, default=d.tau_epipolar_px,
                    help="also reject matches farther than this from their epipolar line (px); 0 = off (the paper)")
     p.add_argument("--consistency-views", type=int, default=d.consistency_views,
@@ -108,6 +111,7 @@ def config_from_args(args: argparse.Namespace):
         scale_knn=args.scale_knn if args.scale_knn else None, use_alpha_mask=not args.no_alpha_mask,
         fill_holes=args.fill_holes, fill_colour_tolerance=args.fill_colour_tolerance,
         fill_flat_tolerance=args.fill_flat_tolerance or None, fill_views=args.fill_views,
+        free_space_fraction=args.free_space_fraction,
         tau_epipolar_px=args.tau_epipolar_px or None, consistency_views=args.consistency_views,
         consistency_tolerance=args.consistency_tolerance, consistency_fraction=args.consistency_fraction,
         consistency_max_angle=args.consistency_max_angle,
@@ -209,7 +213,8 @@ def run_init(args: argparse.Namespace) -> int:
     if m:
         print(f"  coverage {100 * m['coverage']:.1f} % of reference pixels, epipolar distance of accepted matches "
               f"median {m['epipolar_median_px']:.2f} px / p90 {m['epipolar_p90_px']:.2f} px, inconsistent {m.get('inconsistent', 0)}, "
-              f"filled {m['filled']}" + (f", {m['view_filled']} more in {m['views_filled']} other views"
+              f"floaters {m.get('floaters', 0)}, filled {m['filled']}"
+              + (f", {m['view_filled']} more in {m['views_filled']} other views"
                                         if m.get("views_filled") else ""))
     ran_on = result.info.get("ran_on", {})
     if ran_on.get("executor") == "dask":

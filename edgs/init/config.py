@@ -102,6 +102,11 @@ class InitConfig:
             (edgs/init/coverage.py): the capture's ends that the references miss. Default 16
             (bench budget, dtu_scan24: step-0 test PSNR 14.21 -> 15.53 dB with 15 views filled;
             fern and lego unchanged; docs/results.md). 0 = off.
+        free_space_fraction: once every reference is matched, drop the matched points that at
+            least 2 and this share of the training views (up to fill_gate_views of them) condemn:
+            there the point would hide a surface that other references matched farther away
+            (by > 5 % of its depth) and the view sees another colour (> consistency_tolerance)
+            (edgs/init/consistency.py). Default 0.25 (see docs/results.md). 0 = off (the paper).
         multiview_refine: re-solve points that pass in several neighbours over all their
             views (DLT + Gauss-Newton on the pixel error). Off by default: on generated
             scenes it did not improve accuracy (94.5 % vs 94.7 % of points within 0.5 %
@@ -164,6 +169,7 @@ class InitConfig:
     fill_gate_views: int = 48
     fill_flat_tolerance: float | None = 0.05
     fill_views: int = 16
+    free_space_fraction: float = 0.25
     multiview_refine: bool = False
     fit_sh: bool = True
     sh_degree: int = 3
@@ -199,6 +205,7 @@ class InitConfig:
             (self.fill_colour_tolerance > 0, "fill_colour_tolerance must be > 0"),
             (self.fill_gate_views >= 1, "fill_gate_views must be >= 1"),
             (self.fill_views >= 0, "fill_views must be >= 0"),
+            (0.0 <= self.free_space_fraction <= 1.0, "free_space_fraction must be in [0, 1]"),
             (self.fill_flat_tolerance is None or self.fill_flat_tolerance > 0, "fill_flat_tolerance must be > 0"),
             (self.consistency_views >= 0, "consistency_views must be >= 0"),
             (self.consistency_tolerance > 0, "consistency_tolerance must be > 0"),

@@ -14,6 +14,13 @@ misregistration on fine texture does not count as disagreement). A match is kept
 A rejected pixel counts as unmatched, so hole filling may still place a Gaussian there at the depth
 the other views agree on (edgs/init/holes.py). Occlusion is not modelled: a correct point hidden from
 most check views is rejected too, which is why the test asks for a fraction, not for every view.
+
+The free-space test (`free_space_floaters`, on by default, unlike the colour test above) runs once every
+reference is matched and asks more of a view before it condemns a point: at the point's pixel another
+reference matched a point S farther away (so the point would hide S), and the view shows S's colour there,
+not the point's. An occluded true point lands behind the other references' surface (or its view shows the
+occluder, not S), a true point under a shading change lands on that same surface: neither counts against
+it; a floater in front of a facade (a wrong match on the white table or backdrop) does, in most views.
 """
 from __future__ import annotations
 
@@ -97,3 +104,53 @@ def consistent_matches(points: np.ndarray, passes: np.ndarray, ref_image: np.nda
         ok = (seen < MIN_VOTES) | (agree >= min_fraction * seen)
         out[j, pix[ok]] = True
     return out
+
+
+FREE_SPACE_CELL = 3        # px: the other references' nearest point is looked up per 3 x 3 pixel cell
+FREE_SPACE_MARGIN = 0.05   # a point hides a surface when it is nearer by more than this share of its depth
+FREE_SPACE_MIN_VIEWS = 2   # views that must condemn a point
+
+
+def nearest_other(cells: np.ndarray, depth: np.ndarray, owner: np.ndarray) -> np.ndarray:
+    """(N,) for each projected point: the index of the nearest (smallest depth) point of *another* owner
+    in its cell, -1 if none. cells (N,) int cell index, depth (N,), owner (N,) int reference index."""
+    order = np.lexsort((depth, cells))
+    c, r = cells[order], owner[order]
+    starts = np.flatnonzero(np.r_[True, c[1:] != c[:-1]])
+    group = np.repeat(np.arange(len(starts)), np.diff(np.r_[starts, len(c)]))
+    first_owner = r[starts][group]
+    first_other = np.minimum.reduceat(np.where(r != first_owner, np.arange(len(c)), len(c)), starts)
+    sorted_other = np.where(first_other < len(c), order[np.minimum(first_other, len(c) - 1)], -1)
+    out = np.empty(len(c), np.int64)
+    out[order] = np.where(r == first_owner, sorted_other[group], order[starts][group])
+    return out
+
+
+def free_space_floaters(points: np.ndarray, colours: np.ndarray, owner: np.ndarray, cameras: list[Camera],
+                        images: list[np.ndarray], tolerance: float, min_fraction: float) -> np.ndarray:
+    """(N,) bool: matched points (N, 3) with reference colours (N, 3) and owner (N,) reference index that
+    at least FREE_SPACE_MIN_VIEWS views and `min_fraction` of the views with another reference's point in
+    their cell condemn: the point lies nearer than that point S by FREE_SPACE_MARGIN of its depth, and the
+    view's colour there (3x3 box-blurred `images`) is S's (within `tolerance`, mean |RGB|), not its own."""
+    seen = np.zeros(len(points), np.int32)
+    condemned = np.zeros(len(points), np.int32)
+    for cam, image in zip(cameras, images):
+        uv, z = project(cam.projection, points)
+        with np.errstate(invalid="ignore"):
+            idx = np.flatnonzero((z > 0) & (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] < cam.width)
+                                 & (uv[:, 1] < cam.height))
+        if len(idx) == 0:
+            continue
+        columns = -(-cam.width // FREE_SPACE_CELL)
+        cells = (np.floor(uv[idx, 1]).astype(np.int64) // FREE_SPACE_CELL) * columns \
+            + np.floor(uv[idx, 0]).astype(np.int64) // FREE_SPACE_CELL
+        other = nearest_other(cells, z[idx], owner[idx])
+        voting = other >= 0
+        behind = idx[np.where(voting, other, 0)]  # S, as an index into points
+        hides = voting & (z[idx] < z[behind] * (1 - FREE_SPACE_MARGIN))
+        seen_colour = sample_image(blurred(image), uv[idx])
+        shows_s = np.abs(seen_colour - colours[behind]).mean(1) < tolerance
+        not_own = np.abs(seen_colour - colours[idx]).mean(1) > tolerance
+        seen[idx[voting]] += 1
+        condemned[idx[hides & shows_s & not_own]] += 1
+    return (condemned >= FREE_SPACE_MIN_VIEWS) & (condemned >= min_fraction * seen)

@@ -102,23 +102,40 @@ def hole_candidates(camera: Camera, image: np.ndarray, covered: np.ndarray, dept
     None for all; count: samples to draw; flat_tolerance: mark the samples on flat colour
     (`flat_pixels`), None = none.
     """
-    from scipy import ndimage
-
-    h, w = camera.height, camera.width
     holes = ~covered if foreground is None else ~covered & foreground
     if not covered.any() or not holes.any() or count <= 0:
         empty = np.zeros((0, 3))
         return HoleCandidates(np.zeros(0, np.int64), empty, np.zeros((0, 1)), empty, camera.center,
                               mean_focal_px(camera))
     pix = sample_pixels(holes.astype(np.float64), count, rng)
+    return candidates_at(camera, image, pix, covered, depth, image.reshape(-1, image.shape[-1])[pix, :3],
+                         flat_tolerance)
+
+
+def candidates_at(camera: Camera, image: np.ndarray, pix: np.ndarray, covered: np.ndarray, depth: np.ndarray,
+                  colours: np.ndarray, flat_tolerance: float | None = None) -> HoleCandidates:
+    """HoleCandidates of the flat pixel indices `pix` with `colours` (F, 3): the depth of the nearest
+    `covered` (H*W,) pixel (`depth` (H*W,) there) and the sweep over the covered depths."""
+    from scipy import ndimage
+
+    h, w = camera.height, camera.width
     _, (iy, ix) = ndimage.distance_transform_edt(~covered.reshape(h, w), return_indices=True)
     near = depth[(iy * w + ix).reshape(-1)[pix]]
     lo, hi = np.quantile(depth[covered], [0.01, 0.99])
     sweep = 1.0 / np.linspace(SWEEP_MARGIN / lo, 1.0 / (SWEEP_MARGIN * hi), SWEEP)
     depths = np.concatenate([near[:, None], np.broadcast_to(sweep, (len(pix), SWEEP))], 1)
-    colours = image.reshape(-1, image.shape[-1])[pix, :3].astype(np.float64)
     flat = None if flat_tolerance is None else flat_pixels(image, flat_tolerance)[pix]
-    return HoleCandidates(pix, pixel_rays(camera, pix), depths, colours, camera.center, mean_focal_px(camera), flat)
+    return HoleCandidates(pix, pixel_rays(camera, pix), depths, np.asarray(colours, np.float64), camera.center,
+                          mean_focal_px(camera), flat)
+
+
+def merged(a: HoleCandidates | None, b: HoleCandidates) -> HoleCandidates:
+    """The candidates of a (or none) and b of the same camera, a's first."""
+    if a is None or len(a.pixels) == 0:
+        return b
+    return HoleCandidates(np.concatenate([a.pixels, b.pixels]), np.concatenate([a.rays, b.rays]),
+                          np.concatenate([a.depths, b.depths]), np.concatenate([a.colours, b.colours]), a.centre,
+                          a.focal, np.concatenate([a.flat, b.flat]))
 
 
 class MatchedDepth:

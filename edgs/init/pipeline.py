@@ -17,10 +17,12 @@ import numpy as np
 
 from edgs.gaussians import Gaussians
 from edgs.init.config import InitConfig
+from edgs.init.consistency import free_space_floaters
 from edgs.init.coverage import fill_uncovered_views
+from edgs.init.holes import candidates_at, merged
 from edgs.init.neighbours import nearest_neighbours, select_reference_views
 from edgs.init.pointcloud_path import pointcloud_parts
-from edgs.init.report import matching_summary
+from edgs.init.report import evenly_spaced, matching_summary
 from edgs.init.splats import ReferencePoints, assemble, pixel_scale
 from edgs.init.tasks import MatchPlan, ReferenceWork, SerialExecutor
 from edgs.init.triangulation import project
@@ -109,6 +111,9 @@ def matched_gaussians(scene: Scene, config: InitConfig, progress: bool, timer: S
         outputs = executor.run(work, progress)  # Sec. 3.2-3.5, reference by reference
         add_seconds(timer, executor.seconds, *(out.seconds for out in outputs))
         parts = [out.part for out in outputs]
+        if config.free_space_fraction > 0:  # not in the paper
+            with timer.stage("sampling"):
+                drop_floaters(scene, parts, config)
         if config.fill_holes > 0:  # not in the paper
             gate_count = min(config.fill_gate_views, len(scene.train_ids) - 1)
             fill_holes(executor, work, parts, neighbour_views(scene, refs, gate_count, config), progress, timer)
@@ -120,6 +125,38 @@ def matched_gaussians(scene: Scene, config: InitConfig, progress: bool, timer: S
     info = {"references": refs, "neighbours": {str(k): v for k, v in nbs.items()},
             "pairs_matched": len(plan.pairs()), "ran_on": ran_on}
     return parts, info, outputs[0].preview
+
+
+def drop_floaters(scene: Scene, parts: list[ReferencePoints], config: InitConfig) -> None:
+    """Remove the matched points of `parts` (before hole filling: points only) that the free-space test
+    condemns (consistency.free_space_floaters) in up to config.fill_gate_views training views, evenly spaced;
+    with hole filling on, their pixels become hole candidates of their reference (`refill_candidates`), so
+    that the hole gate may place them again at a depth the views agree on. Each part's stats gain
+    "floaters" and keep "sampled" = the matched points left."""
+    points = np.concatenate([p.points for p in parts])
+    colours = np.concatenate([p.colors for p in parts]).astype(np.float64)
+    owner = np.concatenate([np.full(len(p.points), i) for i, p in enumerate(parts)])
+    views = evenly_spaced(scene.train_ids, config.fill_gate_views)
+    bad = free_space_floaters(points, colours, owner, [scene.cameras[v] for v in views],
+                              [scene.image(v) for v in views], config.consistency_tolerance,
+                              config.free_space_fraction)
+    for part, condemned in zip(parts, np.split(bad, np.cumsum([len(p.points) for p in parts])[:-1])):
+        if config.fill_holes > 0 and condemned.any() and not condemned.all():
+            part.holes = merged(part.holes, refill_candidates(scene, part, condemned, config))
+        part.keep(~condemned)
+        part.stats.update({"sampled": len(part.points), "floaters": int(condemned.sum())})
+
+
+def refill_candidates(scene: Scene, part: ReferencePoints, condemned: np.ndarray, config: InitConfig):
+    """holes.HoleCandidates of a reference's `condemned` (M,) matched samples: their pixels and colours, the
+    depth of the nearest kept sample and the sweep over the kept samples' depths."""
+    cam = scene.cameras[part.reference]
+    covered = np.zeros(cam.width * cam.height, bool)
+    depth = np.zeros(covered.size)
+    covered[part.pixels[~condemned]] = True
+    depth[part.pixels[~condemned]] = project(cam.projection, part.points[~condemned])[1]
+    return candidates_at(cam, scene.image(part.reference), part.pixels[condemned], covered, depth,
+                         part.colors[condemned], config.fill_flat_tolerance)
 
 
 def open_executor(config: InitConfig, matcher=None):

@@ -8,7 +8,7 @@ import numpy as np
 def matching_summary(per_reference: dict) -> dict:
     """Totals of the per-reference stats (reference.match_stats): mean coverage, median over
     references of their median and 90th-percentile epipolar distances (px), the matched pixels
-    the consistency test rejected, the filled (on flat colour among them) and rejected hole samples,
+    the consistency test rejected, the matched points the free-space test dropped, the filled (on flat colour among them) and rejected hole samples,
     and the hole samples of other training views (coverage.py) with how many views got them."""
     stats = [s for s in per_reference.values() if "coverage" in s]
     if not stats:
@@ -23,6 +23,7 @@ def matching_summary(per_reference: dict) -> dict:
         "filled": int(sum(s.get("filled", 0) for s in stats)),
         "fill_rejected": int(sum(s.get("fill_rejected", 0) for s in stats)),
         "filled_flat": int(sum(s.get("filled_flat", 0) for s in stats)),
+        "floaters": int(sum(s.get("floaters", 0) for s in stats)),
         "view_filled": int(sum(s.get("view_filled", 0) for s in per_reference.values())),
         "views_filled": int(sum("view_filled" in s for s in per_reference.values())),
     }
