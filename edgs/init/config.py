@@ -106,7 +106,10 @@ class InitConfig:
             least 2 and this share of the training views (up to fill_gate_views of them) condemn:
             there the point would hide a surface that other references matched farther away
             (by > 5 % of its depth) and the view sees another colour (> consistency_tolerance)
-            (edgs/init/consistency.py). Default 0.25 (see docs/results.md). 0 = off (the paper).
+            (edgs/init/consistency.py); their pixels go to the hole gate. Default 0.25 (bench
+            budget, dtu_scan24: step 0 15.53 -> 16.17 dB, the 3DGS final reached 8-24 steps
+            earlier, final -0.15 / +0.01 dB over two view orders; fern step 0 +0.15; lego
+            unchanged; docs/results.md). 0 = off (the paper).
         multiview_refine: re-solve points that pass in several neighbours over all their
             views (DLT + Gauss-Newton on the pixel error). Off by default: on generated
             scenes it did not improve accuracy (94.5 % vs 94.7 % of points within 0.5 %

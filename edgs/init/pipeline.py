@@ -2,8 +2,9 @@
 neighbours -> per reference: dense matches, triangulation, the sampling distribution p^i, colour, SH and
 scale of the sampled splats (edgs/init/reference.py, run as tasks by edgs/init/tasks.py: in this process,
 or on a Dask cluster with edgs/init/distributed.py) -> the union over references (edgs/init/splats.py).
-Not in the paper: hole filling (edgs/init/holes.py, and of the views the references leave uncovered:
-edgs/init/coverage.py) and the visual-hull carving of RGBA scenes. A user
+Not in the paper: the free-space test of the matched points (edgs/init/consistency.py), hole filling
+(edgs/init/holes.py, and of the views the references leave uncovered: edgs/init/coverage.py) and the
+visual-hull carving of RGBA scenes. A user
 point cloud replaces the matching altogether (edgs/init/pointcloud_path.py).
 
 Entry point for the trainer: `initialize(scene, config, progress) -> InitResult`.
