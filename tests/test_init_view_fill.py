@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from edgs.init.config import InitConfig
-from edgs.init.coverage import COVER_RADIUS, covered_pixels, fill_radius, hole_density, part_coverage
+from edgs.init.coverage import COVER_RADIUS, coverage, covered_pixels, fill_radius, hole_density, split_points
 from edgs.init.holes import wanted_pixels
 from edgs.init.pipeline import matched_gaussians
 from edgs.init.triangulation import project
@@ -51,20 +51,20 @@ def test_wanted_pixels_drops_background_colour_and_masked_pixels():
 def _uncovered(scene, view, parts, radius, background, config):
     wanted = wanted_pixels(scene.image(view), None, background, config.fill_colour_tolerance)
     for part in parts:
-        wanted &= ~part_coverage(scene.cameras[view], part, radius)
+        wanted &= ~coverage(scene.cameras[view], *split_points([part]), radius)
     return int(wanted.sum())
 
 
-def test_part_coverage_takes_the_wider_box_around_hole_samples():
+def test_coverage_takes_the_wider_box_around_hole_samples():
     from edgs.init.splats import ReferencePoints
 
     cam = Camera("c", 40, 30, 50.0, 50.0, 20.0, 15.0, look_at(np.zeros(3), np.array([0.0, 0.0, 4.0]), up=(0, -1, 0)))
     centre = cam.center + cam.camera_to_world[:3, :3] @ np.array([0.0, 0.0, 3.0])  # pixel (20, 15)
     part = ReferencePoints(0, np.stack([centre, centre]), np.zeros(2, np.int64), np.zeros((2, 3)), np.zeros((2, 16, 3)),
                            np.ones(2), np.zeros((2, 0), bool), {"sampled": 1})
-    assert part_coverage(cam, part, 4).sum() == 81 and covered_pixels(cam, part.points[:1]).sum() == 25
+    assert coverage(cam, *split_points([part]), 4).sum() == 81 and covered_pixels(cam, part.points[:1]).sum() == 25
     part.stats["sampled"] = 2
-    assert part_coverage(cam, part, 4).sum() == 25
+    assert coverage(cam, *split_points([part]), 4).sum() == 25
     assert fill_radius(0.027) == 4 and fill_radius(1.0) == COVER_RADIUS  # half of 1 / sqrt(density), rounded up
 
 

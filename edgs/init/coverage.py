@@ -20,7 +20,7 @@ import numpy as np
 from edgs.init.config import InitConfig
 from edgs.init.holes import MatchedDepth, gate_holes, hole_candidates, wanted_pixels
 from edgs.init.reference import foreground_mask, reference_rng
-from edgs.init.splats import ReferencePoints, dc_only, pixel_scale
+from edgs.init.splats import SH_COEFFICIENTS, ReferencePoints, hole_scales
 from edgs.init.triangulation import project
 from edgs.scene.scene import Scene
 
@@ -42,11 +42,18 @@ def covered_pixels(camera, points: np.ndarray, radius: int = COVER_RADIUS) -> np
     return hit.reshape(-1) > 0
 
 
-def part_coverage(camera, part: ReferencePoints, fill_radius: int) -> np.ndarray:
-    """(H*W,) bool pixels of `camera` that a part covers: within COVER_RADIUS of its matched points (its
-    first stats["sampled"]), within `fill_radius` of its hole samples (sparser, with wider splats)."""
-    matched = part.stats.get("sampled", 0)
-    return covered_pixels(camera, part.points[:matched]) | covered_pixels(camera, part.points[matched:], fill_radius)
+def split_points(parts: list[ReferencePoints]) -> tuple[np.ndarray, np.ndarray]:
+    """(matched (N, 3), hole samples (F, 3)) of `parts`: each part's first stats["sampled"] points are its
+    matched ones, the rest its hole samples."""
+    matched = [p.points[:p.stats.get("sampled", 0)] for p in parts]
+    holes = [p.points[p.stats.get("sampled", 0):] for p in parts]
+    return np.concatenate(matched), np.concatenate(holes)
+
+
+def coverage(camera, matched: np.ndarray, holes: np.ndarray, fill_radius: int) -> np.ndarray:
+    """(H*W,) bool pixels of `camera` covered: within COVER_RADIUS of a `matched` point, within `fill_radius`
+    of a hole sample in `holes` (sparser, with wider splats)."""
+    return covered_pixels(camera, matched) | covered_pixels(camera, holes, fill_radius)
 
 
 def fill_radius(density: float) -> int:
@@ -72,12 +79,10 @@ def fill_uncovered_views(scene: Scene, parts: list[ReferencePoints], gate_views,
     density = hole_density(parts, config)
     zbuffers = MatchedDepth(scene.cameras, points)  # of the references' points, built on demand
     radius = fill_radius(density)
-    uncovered = {}
-    for v in left:
-        uncovered[v] = wanted_pixels(scene.image(v), foreground_mask(scene, v, config), background,
-                                     config.fill_colour_tolerance)
-        for part in parts:
-            uncovered[v] &= ~part_coverage(scene.cameras[v], part, radius)
+    matched, holes = split_points(parts)
+    uncovered = {v: wanted_pixels(scene.image(v), foreground_mask(scene, v, config), background,
+                                  config.fill_colour_tolerance) & ~coverage(scene.cameras[v], matched, holes, radius)
+                 for v in left}
     added = []
     for _ in range(config.fill_views):
         if not left:
@@ -91,8 +96,8 @@ def fill_uncovered_views(scene: Scene, parts: list[ReferencePoints], gate_views,
         if len(part.points):
             added.append(part)
             points = np.concatenate([points, part.points])
-            for v in left:
-                uncovered[v] &= ~part_coverage(scene.cameras[v], part, radius)
+            for v in left:  # a view's part is hole samples only
+                uncovered[v] &= ~covered_pixels(scene.cameras[v], part.points, radius)
     return added
 
 
@@ -107,11 +112,11 @@ def fill_view(scene: Scene, view: int, points: np.ndarray, holes: np.ndarray, co
     candidates = hole_candidates(cam, image, covered, np.where(covered, depth, 0.0), holes,
                                  int(round(count)), reference_rng(config.seed, view), config.fill_flat_tolerance)
     kept, kept_points = gate_holes(candidates, gate, scene.cameras, scene.image, zbuffers, config.fill_colour_tolerance)
-    z = project(cam.projection, kept_points)[1]
-    scales = pixel_scale(z, candidates.focal, config.scale_k) / np.sqrt(config.fill_holes)
-    flat = candidates.flat[kept] if config.scale_knn is not None else np.zeros(len(z), bool)
-    colours = candidates.colours[kept]
-    stats = {"sampled": 0, "view_filled": int(kept.sum()), "view_fill_rejected": int((~kept).sum()), "filled_flat": int(flat.sum())}
-    return ReferencePoints(view, kept_points, candidates.pixels[kept], colours.astype(np.float32),
-                           dc_only(colours).astype(np.float32), np.where(flat, np.inf, scales).astype(np.float32),
-                           np.zeros((len(z), 0), bool), stats)
+    scales = hole_scales(project(cam.projection, kept_points)[1], candidates, kept, config)
+    part = ReferencePoints(view, np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros((0, 3), np.float32),
+                           np.zeros((0, SH_COEFFICIENTS, 3), np.float32), np.zeros(0, np.float32),
+                           np.zeros((0, 0), bool))  # empty: the hole samples are appended
+    part.append(candidates.pixels[kept], kept_points, candidates.colours[kept], scales)
+    part.stats = {"sampled": 0, "view_filled": int(kept.sum()), "view_fill_rejected": int((~kept).sum()),
+                  "filled_flat": int(np.isinf(scales).sum())}
+    return part

@@ -24,7 +24,7 @@ from edgs.init.holes import candidates_at, merged
 from edgs.init.neighbours import nearest_neighbours, select_reference_views
 from edgs.init.pointcloud_path import pointcloud_parts
 from edgs.init.report import evenly_spaced, matching_summary
-from edgs.init.splats import ReferencePoints, assemble, pixel_scale
+from edgs.init.splats import ReferencePoints, assemble, hole_scales
 from edgs.init.tasks import MatchPlan, ReferenceWork, SerialExecutor
 from edgs.init.triangulation import project
 from edgs.scene.scene import Scene
@@ -205,12 +205,10 @@ def fill_holes(executor, work: ReferenceWork, parts: list[ReferencePoints], gate
                 continue
             candidates, gate = holes[part.reference], gates[part.reference]
             z = project(work.scene.cameras[part.reference].projection, gate.points)[1]
-            scales = pixel_scale(z, candidates.focal, config.scale_k) / np.sqrt(config.fill_holes)
-            flat = candidates.flat[gate.kept] if config.scale_knn is not None else np.zeros(len(z), bool)
-            part.append(candidates.pixels[gate.kept], gate.points, candidates.colours[gate.kept],
-                        np.where(flat, np.inf, scales))
+            scales = hole_scales(z, candidates, gate.kept, config)
+            part.append(candidates.pixels[gate.kept], gate.points, candidates.colours[gate.kept], scales)
             part.stats.update({"filled": int(gate.kept.sum()), "fill_rejected": int((~gate.kept).sum()),
-                               "filled_flat": int(flat.sum())})
+                               "filled_flat": int(np.isinf(scales).sum())})
 
 
 def outside_masks(scene: Scene, points: np.ndarray) -> np.ndarray:

@@ -8,8 +8,9 @@ import numpy as np
 def matching_summary(per_reference: dict) -> dict:
     """Totals of the per-reference stats (reference.match_stats): mean coverage, median over
     references of their median and 90th-percentile epipolar distances (px), the matched pixels
-    the consistency test rejected, the matched points the free-space test dropped, the filled (on flat colour among them) and rejected hole samples,
-    and the hole samples of other training views (coverage.py) with how many views got them."""
+    the consistency test rejected, the matched points the free-space test dropped, the filled (on flat
+    colour among them) and rejected hole samples, and the hole samples of other training views
+    (coverage.py) with how many views got them."""
     stats = [s for s in per_reference.values() if "coverage" in s]
     if not stats:
         return {}

@@ -32,6 +32,14 @@ def pixel_scale(depth, focal_px, k: float):
     return k * depth / focal_px
 
 
+def hole_scales(depth, candidates: HoleCandidates, kept: np.ndarray, config: InitConfig) -> np.ndarray:
+    """Isotropic sigma (world units) of the kept hole samples at camera depths `depth` (F_kept,): the pixel
+    rule 1 / sqrt(fill_holes) wider than a matched sample's, or inf (assemble's kNN cap alone) for those on
+    flat colour (candidates.flat) when scale_knn is set."""
+    scales = pixel_scale(depth, candidates.focal, config.scale_k) / np.sqrt(config.fill_holes)
+    return np.where(candidates.flat[kept] & (config.scale_knn is not None), np.inf, scales)
+
+
 def dc_only(colours: np.ndarray) -> np.ndarray:
     """(M, 16, 3) float64 SH coefficients: the DC of `colours` (M, 3) in [0, 1], higher bands zero."""
     sh = np.zeros((len(colours), SH_COEFFICIENTS, 3))
