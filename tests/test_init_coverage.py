@@ -217,7 +217,7 @@ def test_fill_holes_in_the_pipeline_keeps_points_near_the_true_surface(generated
 
 def test_knn_scale_is_capped_by_the_pixel_rule(generated):
     scene, _ = generated
-    cfg = InitConfig(num_references=2, samples_per_reference=800, fill_views=0)
+    cfg = InitConfig(num_references=2, samples_per_reference=800, fill_views=0, colour_views=0)  # the union's rule
     plain = initialize(scene, dataclasses.replace(cfg, scale_knn=None), progress=False).gaussians
     knn = initialize(scene, dataclasses.replace(cfg, scale_knn=0.5), progress=False).gaussians
     assert torch.equal(plain.means, knn.means)

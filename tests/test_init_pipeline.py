@@ -28,9 +28,10 @@ def generated():
 @pytest.fixture(scope="module")
 def init_result(generated):
     scene, _ = generated
-    # the references' points and holes only: the other views' hole samples have tests of their own
-    # (test_init_view_fill.py) and, on this scene, a coarser depth (the gate's sweep) than the matches
-    return initialize(scene, InitConfig(num_references=3, samples_per_reference=3000, fill_views=0), progress=False)
+    # the references' points, holes and colours only: the other views' hole samples and the colours from all
+    # views have tests of their own (test_init_view_fill.py, test_init_appearance.py and below)
+    return initialize(scene, InitConfig(num_references=3, samples_per_reference=3000, fill_views=0, colour_views=0),
+                      progress=False)
 
 
 def _diag(world):
@@ -63,7 +64,27 @@ def test_points_lie_on_the_true_surface(generated, init_result):
 
 def test_colours_match_unseen_test_views(generated, init_result):
     scene, world = generated
-    g = init_result.gaussians
+    _check_colours_against_test_views(scene, world, init_result.gaussians, dc_median=0.03, sh_median=0.03, sh_p75=0.08)
+
+
+def test_colours_from_the_views_stay_close_and_the_alpha_boost_fills_the_step_0_render(generated, init_result):
+    from edgs.init.appearance import balance_appearance
+    from edgs.init.report import render_quality
+    from edgs.train.rendering import gaussians_to_params
+
+    scene, world = generated
+    balanced, stats = balance_appearance(init_result.gaussians, scene, list(scene.train_ids), InitConfig())
+    assert stats["recoloured"] > 0.8 * len(balanced) and stats["boosted"] > 0.5 * len(balanced)
+    # a Lambertian scene with exact points: the reference pixel was right; the views' mean is a little off
+    # (docs: 0.004 -> 0.017), and the SH bands keep the reference's view dependence about the new DC
+    _check_colours_against_test_views(scene, world, balanced, dc_median=0.025, sh_median=0.03, sh_p75=0.08)
+    before, after = (render_quality(gaussians_to_params(g, "cpu"), scene, list(scene.test_ids), np.zeros(3))
+                     for g in (init_result.gaussians, balanced))
+    assert after["mean_alpha"] > before["mean_alpha"] + 0.1  # measured 0.391 -> 0.586
+    assert after["psnr"] > before["psnr"] + 0.6  # measured 10.11 -> 11.29 dB (the colours alone: 10.06)
+
+
+def _check_colours_against_test_views(scene, world, g, dc_median, sh_median, sh_p75):
     X = g.means.double().numpy()
     accurate = np.abs(world.distance(X)) < 0.002 * scene.extent
     dc_err, sh_err = [], []
@@ -79,8 +100,8 @@ def test_colours_match_unseen_test_views(generated, init_result):
         sh_err.append(np.abs(np.clip(eval_sh(coefs[sel], dirs), 0, 1) - truth).mean(1))
     dc_err, sh_err = np.concatenate(dc_err), np.concatenate(sh_err)
     assert len(dc_err) > 1000
-    assert np.median(dc_err) < 0.03 and np.median(sh_err) < 0.03
-    assert np.percentile(sh_err, 75) < 0.08
+    assert np.median(dc_err) < dc_median and np.median(sh_err) < sh_median
+    assert np.percentile(sh_err, 75) < sh_p75
 
 
 def test_gaussian_parameters(generated, init_result):

@@ -66,6 +66,16 @@ def add_parser(subparsers) -> None:
     p.add_argument("--free-space-fraction", type=float, default=d.free_space_fraction,
                    help="drop matched points that this share (and >= 2) of the training views see in front of "
                         "other references' surface in another colour (0 = off, the paper)")
+    p.add_argument("--colour-views", type=int, default=d.colour_views,
+                   help="render the init into up to N training views and give each Gaussian the mean colour they "
+                        "show at its centre, instead of its reference pixel's (0 = off, the paper)")
+    p.add_argument("--alpha-target", type=float, default=d.alpha_target,
+                   help="with --colour-views: make Gaussians where the rendered alpha at their centre is below this "
+                        "more opaque (or larger, --alpha-boost scale), by at most --alpha-max-boost (0 = off)")
+    p.add_argument("--alpha-max-boost", type=float, default=d.alpha_max_boost,
+                   help="the most the alpha boost multiplies a Gaussian's layers (opacity) or area (scale) by")
+    p.add_argument("--alpha-boost", choices=("opacity", "scale"), default=d.alpha_boost,
+                   help="what the alpha boost raises")
     p.add_argument("--tau-epipolar-px", type=float, default=d.tau_epipolar_px,
                    help="also reject matches farther than this from their epipolar line (px); 0 = off (the paper)")
     p.add_argument("--consistency-views", type=int, default=d.consistency_views,
@@ -111,7 +121,8 @@ def config_from_args(args: argparse.Namespace):
         scale_knn=args.scale_knn if args.scale_knn else None, use_alpha_mask=not args.no_alpha_mask,
         fill_holes=args.fill_holes, fill_colour_tolerance=args.fill_colour_tolerance,
         fill_flat_tolerance=args.fill_flat_tolerance or None, fill_views=args.fill_views,
-        free_space_fraction=args.free_space_fraction,
+        free_space_fraction=args.free_space_fraction, colour_views=args.colour_views,
+        alpha_target=args.alpha_target or None, alpha_max_boost=args.alpha_max_boost, alpha_boost=args.alpha_boost,
         tau_epipolar_px=args.tau_epipolar_px or None, consistency_views=args.consistency_views,
         consistency_tolerance=args.consistency_tolerance, consistency_fraction=args.consistency_fraction,
         consistency_max_angle=args.consistency_max_angle,

@@ -20,6 +20,7 @@ NEIGHBOUR_DISTANCES = ("frobenius", "scale_aware")
 REFERENCE_SELECTIONS = ("farthest", "kmeans")
 SAMPLING_MODES = ("uniform", "confidence")
 SH_REST_MODES = ("residual", "paper")
+ALPHA_BOOSTS = ("opacity", "scale")
 
 
 @dataclass
@@ -110,6 +111,17 @@ class InitConfig:
             budget, dtu_scan24: step 0 15.53 -> 16.17 dB, the 3DGS final reached 8-24 steps
             earlier, final -0.15 / +0.01 dB over two view orders; fern step 0 +0.15; lego
             unchanged; docs/results.md). 0 = off (the paper).
+        colour_views: after the union, render the init into up to this many training views (evenly
+            spaced) and give every Gaussian seen in >= 2 of them the mean colour those images show at its
+            centre as its DC colour, instead of its reference pixel's (edgs/init/appearance.py). 0 = off
+            (the paper: DC from the reference). Default 48 (bench budget, step-0 test PSNR with the
+            alpha boost below: dtu_scan24 16.17 -> 17.86 dB, fern 19.13 -> 19.28, lego 22.35 -> 22.54;
+            docs/results.md).
+        alpha_target, alpha_max_boost, alpha_boost: with colour_views, where the init's rendered alpha at
+            a Gaussian's centre (in the views that see it) is below alpha_target, its footprint grows e
+            times in area ("scale"), e = log(1 - alpha_target) / log(1 - alpha) clipped to
+            [1, alpha_max_boost] per view and averaged, or its opacity o becomes 1 - (1 - o)^e
+            ("opacity"). Default 0.99, 4, "scale". None = off.
         multiview_refine: re-solve points that pass in several neighbours over all their
             views (DLT + Gauss-Newton on the pixel error). Off by default: on generated
             scenes it did not improve accuracy (94.5 % vs 94.7 % of points within 0.5 %
@@ -173,6 +185,10 @@ class InitConfig:
     fill_flat_tolerance: float | None = 0.05
     fill_views: int = 16
     free_space_fraction: float = 0.25
+    colour_views: int = 48
+    alpha_target: float | None = 0.99
+    alpha_max_boost: float = 4.0
+    alpha_boost: str = "scale"
     multiview_refine: bool = False
     fit_sh: bool = True
     sh_degree: int = 3
@@ -209,6 +225,10 @@ class InitConfig:
             (self.fill_gate_views >= 1, "fill_gate_views must be >= 1"),
             (self.fill_views >= 0, "fill_views must be >= 0"),
             (0.0 <= self.free_space_fraction <= 1.0, "free_space_fraction must be in [0, 1]"),
+            (self.colour_views >= 0, "colour_views must be >= 0"),
+            (self.alpha_target is None or 0.0 < self.alpha_target < 1.0, "alpha_target must be in (0, 1) or None"),
+            (self.alpha_max_boost >= 1.0, "alpha_max_boost must be >= 1"),
+            (self.alpha_boost in ALPHA_BOOSTS, f"alpha_boost must be one of {ALPHA_BOOSTS}, got {self.alpha_boost!r}"),
             (self.fill_flat_tolerance is None or self.fill_flat_tolerance > 0, "fill_flat_tolerance must be > 0"),
             (self.consistency_views >= 0, "consistency_views must be >= 0"),
             (self.consistency_tolerance > 0, "consistency_tolerance must be > 0"),

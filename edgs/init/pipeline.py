@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from edgs.gaussians import Gaussians
+from edgs.init.appearance import balance_appearance
 from edgs.init.config import InitConfig
 from edgs.init.consistency import free_space_floaters
 from edgs.init.coverage import fill_uncovered_views
@@ -69,6 +70,11 @@ def initialize(scene: Scene, config: InitConfig | None = None, progress: bool = 
     with timer.stage("assemble"):
         carved = carve_visual_hull(scene, parts) if config.use_alpha_mask and config.matcher != "pointcloud" else 0
         gaussians = assemble(parts, config)  # Sec. 3.4: the union over the references
+    if config.colour_views > 0 and config.matcher != "pointcloud":  # not in the paper
+        with timer.stage("colour_sh"):
+            views = evenly_spaced(scene.train_ids, config.colour_views)
+            gaussians, info["appearance"] = balance_appearance(gaussians, scene, views, config)
+    with timer.stage("assemble"):
         info.update(result_counts(parts, gaussians, carved))
     seconds = dict(timer.seconds)
     seconds["total"] = time.perf_counter() - t0
