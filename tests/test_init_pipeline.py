@@ -206,6 +206,8 @@ def test_cli_writes_ply_json_and_png(generated_scene_dir, tmp_path):
     assert summary["num_gaussians"] == 500 + filled and summary["config"]["fill_views"] == 0
     assert "matching" in summary["seconds"]
     assert summary["config"]["samples_per_reference"] == 500
+    appearance = summary["info"]["appearance"]  # colours from every training view by default
+    assert appearance["views"] == 21 and appearance["recoloured"] > 0  # 24 views, every 8th held out
     g = read_ply(out / "init.ply")
     assert len(g) == summary["num_gaussians"] and g.shN.shape[1] == 15
     d = np.abs(generated_scene_dir.world.distance(g.means.double().numpy()))
@@ -234,9 +236,15 @@ def test_cli_writes_ply_json_and_png(generated_scene_dir, tmp_path):
     # the coverage options reach the config
     out2 = tmp_path / "init2"
     assert main(["init", str(generated_scene_dir.root / "colmap"), "--out", str(out2), "--refs", "1", "--neighbours",
-                 "1", "--samples", "500", "--quiet", "--fill-holes", "0.5", "--scale-knn", "0", "--no-alpha-mask"]) == 0
+                 "1", "--samples", "500", "--quiet", "--fill-holes", "0.5", "--scale-knn", "0", "--no-alpha-mask",
+                 "--alpha-target", "0", "--alpha-boost", "opacity", "--alpha-max-boost", "2"]) == 0
     cfg = json.loads((out2 / "init.json").read_text())["config"]
     assert cfg["fill_holes"] == 0.5 and cfg["scale_knn"] is None and cfg["use_alpha_mask"] is False
+    assert cfg["alpha_target"] is None and cfg["alpha_boost"] == "opacity" and cfg["alpha_max_boost"] == 2.0
+    out3 = tmp_path / "init3"
+    assert main(["init", str(generated_scene_dir.root / "colmap"), "--out", str(out3), "--refs", "1", "--neighbours",
+                 "1", "--samples", "500", "--quiet", "--colour-views", "0"]) == 0
+    assert "appearance" not in json.loads((out3 / "init.json").read_text())["info"]
 
 
 def test_point_cloud_instead_of_matching(generated, tmp_path):

@@ -227,6 +227,10 @@ def run_init(args: argparse.Namespace) -> int:
               f"floaters {m.get('floaters', 0)}, filled {m['filled']}"
               + (f", {m['view_filled']} more in {m['views_filled']} other views"
                                         if m.get("views_filled") else ""))
+    a = result.info.get("appearance")
+    if a:
+        print(f"  colours of {a['recoloured']} Gaussians from {a['views']} training views, {a['boosted']} widened "
+              f"(or made more opaque) where the init renders see-through")
     ran_on = result.info.get("ran_on", {})
     if ran_on.get("executor") == "dask":
         print(f"  references matched and triangulated on {ran_on['workers']} Dask workers ({ran_on['scheduler']})")
