@@ -1,4 +1,4 @@
-"""The init's colours and opacities from the training views (edgs/init/appearance.py)."""
+"""The init's colours and footprints (or opacities) from the training views (edgs/init/appearance.py)."""
 import numpy as np
 import pytest
 import torch

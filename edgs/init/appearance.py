@@ -16,7 +16,8 @@ in a view when its centre projects into the image no more than 1 % behind the re
 
 A Lambertian surface with exact points loses a little: its reference pixel is right for every view, and the
 views' colours at a point a fraction of a pixel off vary on fine texture (the generated scene of
-tests/test_init_pipeline.py: median DC error against the test views 0.004 -> 0.017).
+tests/test_init_pipeline.py holds the DC error against its unseen test views below 0.025 where the
+reference pixels give ~0.004).
 
 Entry point: `balance_appearance(gaussians, scene, views, config) -> (Gaussians, stats)`.
 """
@@ -57,9 +58,10 @@ def depth_and_alpha(gaussians: Gaussians, camera) -> tuple[np.ndarray, np.ndarra
     return depth[0, ..., 0].cpu().numpy(), alpha[0, ..., 0].cpu().numpy()
 
 
-def observe(gaussians: Gaussians, cameras: list, images: list[np.ndarray], alpha_target: float = 0.99,
+def observe(gaussians: Gaussians, cameras: list, images: list[np.ndarray], alpha_target: float | None = 0.99,
             max_boost: float = 4.0) -> Observations:
-    """The observations of every Gaussian's centre in `cameras` with (H, W, 3) `images` (module docstring)."""
+    """The observations of every Gaussian's centre in `cameras` with (H, W, 3) `images` (module docstring);
+    boost_sum stays 0 when alpha_target is None."""
     from edgs.init.pixels import sample_image
     from edgs.init.triangulation import project
 
@@ -78,7 +80,8 @@ def observe(gaussians: Gaussians, cameras: list, images: list[np.ndarray], alpha
         idx, xi, yi = idx[seen], xi[seen], yi[seen]
         obs.colour_sum[idx] += sample_image(image[..., :3], uv[idx])
         obs.count[idx] += 1
-        obs.boost_sum[idx] += layer_boost(alpha[yi, xi], alpha_target, max_boost)
+        if alpha_target is not None:
+            obs.boost_sum[idx] += layer_boost(alpha[yi, xi], alpha_target, max_boost)
     return obs
 
 
@@ -98,7 +101,7 @@ def balance_appearance(gaussians: Gaussians, scene, views: list[int], config) ->
     """The Gaussians with DC colours and scales (or opacities) from the training `views` (module docstring;
     config: InitConfig's alpha_target, alpha_max_boost, alpha_boost) and stats."""
     obs = observe(gaussians, [scene.cameras[v] for v in views], [scene.image(v) for v in views],
-                  config.alpha_target or 0.99, config.alpha_max_boost)
+                  config.alpha_target, config.alpha_max_boost)
     enough = obs.count >= MIN_OBSERVATIONS
     g = gaussians
     sh0 = g.sh0.clone()

@@ -17,7 +17,7 @@ import numpy as np
 
 def add_parser(subparsers) -> None:
     from edgs.init.config import (MATCHERS, NEIGHBOUR_DISTANCES, REFERENCE_SELECTIONS, SAMPLING_MODES, SH_REST_MODES,
-                                  InitConfig)
+                                  ALPHA_BOOSTS, InitConfig)
 
     d = InitConfig()
     p = subparsers.add_parser("init", help="EDGS dense initialisation: scene folder -> init.ply")
@@ -70,11 +70,11 @@ def add_parser(subparsers) -> None:
                    help="render the init into up to N training views and give each Gaussian the mean colour they "
                         "show at its centre, instead of its reference pixel's (0 = off, the paper)")
     p.add_argument("--alpha-target", type=float, default=d.alpha_target,
-                   help="with --colour-views: make Gaussians where the rendered alpha at their centre is below this "
-                        "more opaque (or larger, --alpha-boost scale), by at most --alpha-max-boost (0 = off)")
+                   help="with --colour-views: widen the Gaussians where the rendered alpha at their centre is below "
+                        "this (or make them more opaque, --alpha-boost opacity), by at most --alpha-max-boost (0 = off)")
     p.add_argument("--alpha-max-boost", type=float, default=d.alpha_max_boost,
                    help="the most the alpha boost multiplies a Gaussian's layers (opacity) or area (scale) by")
-    p.add_argument("--alpha-boost", choices=("opacity", "scale"), default=d.alpha_boost,
+    p.add_argument("--alpha-boost", choices=ALPHA_BOOSTS, default=d.alpha_boost,
                    help="what the alpha boost raises")
     p.add_argument("--tau-epipolar-px", type=float, default=d.tau_epipolar_px,
                    help="also reject matches farther than this from their epipolar line (px); 0 = off (the paper)")

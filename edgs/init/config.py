@@ -115,7 +115,7 @@ class InitConfig:
             spaced) and give every Gaussian seen in >= 2 of them the mean colour those images show at its
             centre as its DC colour, instead of its reference pixel's (edgs/init/appearance.py). 0 = off
             (the paper: DC from the reference). Default 48 (bench budget, step-0 test PSNR with the
-            alpha boost below: dtu_scan24 16.17 -> 17.86 dB, fern 19.13 -> 19.28, lego 22.35 -> 22.54;
+            alpha boost below: dtu_scan24 16.17 -> 17.86 dB, fern 19.13 -> 19.28, lego 22.35 -> 22.48;
             docs/results.md).
         alpha_target, alpha_max_boost, alpha_boost: with colour_views, where the init's rendered alpha at
             a Gaussian's centre (in the views that see it) is below alpha_target, its footprint grows e
