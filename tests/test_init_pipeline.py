@@ -73,15 +73,20 @@ def test_colours_from_the_views_stay_close_and_the_alpha_boost_fills_the_step_0_
     from edgs.train.rendering import gaussians_to_params
 
     scene, world = generated
-    balanced, stats = balance_appearance(init_result.gaussians, scene, list(scene.train_ids), InitConfig())
+    views = list(scene.train_ids)
+    balanced, stats = balance_appearance(init_result.gaussians, scene, views, InitConfig(colour_refine_passes=0))
     assert stats["recoloured"] > 0.8 * len(balanced) and stats["boosted"] > 0.5 * len(balanced)
+    assert 0 < stats["inconsistent"] < 0.02 * len(init_result.gaussians)  # measured 85 of 9.6k
     # a Lambertian scene with exact points: the reference pixel was right; the views' mean is a little off
     # (docs: 0.004 -> 0.017), and the SH bands keep the reference's view dependence about the new DC
     _check_colours_against_test_views(scene, world, balanced, dc_median=0.025, sh_median=0.03, sh_p75=0.08)
-    before, after = (render_quality(gaussians_to_params(g, "cpu"), scene, list(scene.test_ids), np.zeros(3))
-                     for g in (init_result.gaussians, balanced))
-    assert after["mean_alpha"] > before["mean_alpha"] + 0.1  # measured 0.391 -> 0.586
-    assert after["psnr"] > before["psnr"] + 0.6  # measured 10.11 -> 11.29 dB (the colours alone: 10.06)
+    refined, _ = balance_appearance(init_result.gaussians, scene, views, InitConfig())  # + one refinement pass
+    before, after, final = (render_quality(gaussians_to_params(g, "cpu"), scene, list(scene.test_ids), np.zeros(3))
+                            for g in (init_result.gaussians, balanced, refined))
+    assert after["mean_alpha"] > before["mean_alpha"] + 0.1  # measured 0.391 -> 0.581
+    assert after["psnr"] > before["psnr"] + 0.6  # measured 10.11 -> 11.22 dB (the colours alone: 10.06)
+    # the refinement fits the blend to the training views: the held-out views render closer too
+    assert final["psnr"] > after["psnr"] + 0.05  # measured 11.22 -> 11.34 dB
 
 
 def _check_colours_against_test_views(scene, world, g, dc_median, sh_median, sh_p75):
@@ -203,10 +208,11 @@ def test_cli_writes_ply_json_and_png(generated_scene_dir, tmp_path):
     assert rc == 0
     summary = json.loads((out / "init.json").read_text())
     filled = summary["matching"]["filled"]
-    assert summary["num_gaussians"] == 500 + filled and summary["config"]["fill_views"] == 0
+    appearance = summary["info"]["appearance"]  # colours from every training view by default, floaters dropped
+    assert summary["num_gaussians"] == 500 + filled - appearance["inconsistent"]
+    assert summary["config"]["fill_views"] == 0
     assert "matching" in summary["seconds"]
     assert summary["config"]["samples_per_reference"] == 500
-    appearance = summary["info"]["appearance"]  # colours from every training view by default
     assert appearance["views"] == 21 and appearance["recoloured"] > 0  # 24 views, every 8th held out
     g = read_ply(out / "init.ply")
     assert len(g) == summary["num_gaussians"] and g.shN.shape[1] == 15
@@ -237,10 +243,12 @@ def test_cli_writes_ply_json_and_png(generated_scene_dir, tmp_path):
     out2 = tmp_path / "init2"
     assert main(["init", str(generated_scene_dir.root / "colmap"), "--out", str(out2), "--refs", "1", "--neighbours",
                  "1", "--samples", "500", "--quiet", "--fill-holes", "0.5", "--scale-knn", "0", "--no-alpha-mask",
-                 "--alpha-target", "0", "--alpha-boost", "opacity", "--alpha-max-boost", "2"]) == 0
+                 "--alpha-target", "0", "--alpha-boost", "opacity", "--alpha-max-boost", "2",
+                 "--max-colour-spread", "0", "--colour-refine-passes", "2"]) == 0
     cfg = json.loads((out2 / "init.json").read_text())["config"]
     assert cfg["fill_holes"] == 0.5 and cfg["scale_knn"] is None and cfg["use_alpha_mask"] is False
     assert cfg["alpha_target"] is None and cfg["alpha_boost"] == "opacity" and cfg["alpha_max_boost"] == 2.0
+    assert cfg["max_colour_spread"] is None and cfg["colour_refine_passes"] == 2
     out3 = tmp_path / "init3"
     assert main(["init", str(generated_scene_dir.root / "colmap"), "--out", str(out3), "--refs", "1", "--neighbours",
                  "1", "--samples", "500", "--quiet", "--colour-views", "0"]) == 0

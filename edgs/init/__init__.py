@@ -9,6 +9,6 @@ order), neighbours (reference views, nearest neighbours), matchers/ (pixelmap_di
 pointcloud), reference (the work on one reference view: triangulation, filtering, sampling, colour),
 triangulation, sampling, sh_fit, splats (DC colour, SH rule, scale rule, the union into Gaussians),
 holes (hole filling), coverage (filling what no reference covers), consistency (colour checks, the free-space
-test), appearance (colours and footprints from what the training views see), pointcloud_path (Gaussians from
+test), appearance (colours, footprints and floaters from what the training views see), pointcloud_path (Gaussians from
 a user point cloud), pixels, report, commands (`edgs init`).
 """

@@ -76,6 +76,12 @@ def add_parser(subparsers) -> None:
                    help="the most the alpha boost multiplies a Gaussian's layers (opacity) or area (scale) by")
     p.add_argument("--alpha-boost", choices=ALPHA_BOOSTS, default=d.alpha_boost,
                    help="what the alpha boost raises")
+    p.add_argument("--max-colour-spread", type=float, default=d.max_colour_spread,
+                   help="with --colour-views: drop the Gaussians whose colours in the views that see them spread "
+                        "more than this (standard deviation, RGB in [0, 1]): floaters (0 = off)")
+    p.add_argument("--colour-refine-passes", type=int, default=d.colour_refine_passes,
+                   help="with --colour-views: then move each colour N times by the mean residual (image - render) "
+                        "at its centre in those views (0 = off)")
     p.add_argument("--tau-epipolar-px", type=float, default=d.tau_epipolar_px,
                    help="also reject matches farther than this from their epipolar line (px); 0 = off (the paper)")
     p.add_argument("--consistency-views", type=int, default=d.consistency_views,
@@ -123,6 +129,7 @@ def config_from_args(args: argparse.Namespace):
         fill_flat_tolerance=args.fill_flat_tolerance or None, fill_views=args.fill_views,
         free_space_fraction=args.free_space_fraction, colour_views=args.colour_views,
         alpha_target=args.alpha_target or None, alpha_max_boost=args.alpha_max_boost, alpha_boost=args.alpha_boost,
+        max_colour_spread=args.max_colour_spread or None, colour_refine_passes=args.colour_refine_passes,
         tau_epipolar_px=args.tau_epipolar_px or None, consistency_views=args.consistency_views,
         consistency_tolerance=args.consistency_tolerance, consistency_fraction=args.consistency_fraction,
         consistency_max_angle=args.consistency_max_angle,
@@ -230,7 +237,8 @@ def run_init(args: argparse.Namespace) -> int:
     a = result.info.get("appearance")
     if a:
         print(f"  colours of {a['recoloured']} Gaussians from {a['views']} training views, {a['boosted']} widened "
-              f"(or made more opaque) where the init renders see-through")
+              f"(or made more opaque) where the init renders see-through, {a.get('inconsistent', 0)} dropped "
+              f"(colours spread > --max-colour-spread)")
     ran_on = result.info.get("ran_on", {})
     if ran_on.get("executor") == "dask":
         print(f"  references matched and triangulated on {ran_on['workers']} Dask workers ({ran_on['scheduler']})")

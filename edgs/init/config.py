@@ -115,13 +115,24 @@ class InitConfig:
             spaced) and give every Gaussian seen in >= 2 of them the mean colour those images show at its
             centre as its DC colour, instead of its reference pixel's (edgs/init/appearance.py). 0 = off
             (the paper: DC from the reference). Default 48 (bench budget, step-0 test PSNR with the
-            alpha boost below: dtu_scan24 16.17 -> 17.86 dB, fern 19.13 -> 19.28, lego 22.35 -> 22.48;
-            docs/results.md).
+            alpha boost below, before the two steps after it: dtu_scan24 16.17 -> 17.86 dB, fern 19.13 ->
+            19.28, lego 22.35 -> 22.48; docs/results.md).
         alpha_target, alpha_max_boost, alpha_boost: with colour_views, where the init's rendered alpha at
             a Gaussian's centre (in the views that see it) is below alpha_target, its footprint grows e
             times in area ("scale"), e = log(1 - alpha_target) / log(1 - alpha) clipped to
             [1, alpha_max_boost] per view and averaged, or its opacity o becomes 1 - (1 - o)^e
             ("opacity"). Default 0.99, 4, "scale". None = off.
+        max_colour_spread: with colour_views, drop the Gaussians whose colours in the views that see them
+            have a standard deviation (per channel, mean over RGB) above this: floaters, seen in front of
+            one thing in some views and of another in the rest. Default 0.2 (step 0 at the bench budget,
+            without the refinement below: dtu_scan24 17.86 -> 17.92 dB, fern 19.28 -> 19.32, lego 22.48 ->
+            22.53; docs/results.md). None = off.
+        colour_refine_passes: with colour_views, then this many times render the init into the same views
+            and move each DC colour by the mean residual (image - render) at its centre over the views that
+            see it (clipped to [0, 1]): the blend of neighbours, transparency and background corrected
+            towards the images. Default 1 (step 0 at the bench budget, both steps: dtu_scan24 17.86 ->
+            18.24 dB, fern 19.28 -> 19.49, lego 22.48 -> 22.56; the curve from step 100 on within 0.15 dB,
+            the finals within 0.03 dB; docs/results.md). 0 = off.
         multiview_refine: re-solve points that pass in several neighbours over all their
             views (DLT + Gauss-Newton on the pixel error). Off by default: on generated
             scenes it did not improve accuracy (94.5 % vs 94.7 % of points within 0.5 %
@@ -189,6 +200,8 @@ class InitConfig:
     alpha_target: float | None = 0.99
     alpha_max_boost: float = 4.0
     alpha_boost: str = "scale"
+    max_colour_spread: float | None = 0.2
+    colour_refine_passes: int = 1
     multiview_refine: bool = False
     fit_sh: bool = True
     sh_degree: int = 3
@@ -228,6 +241,8 @@ class InitConfig:
             (self.colour_views >= 0, "colour_views must be >= 0"),
             (self.alpha_target is None or 0.0 < self.alpha_target < 1.0, "alpha_target must be in (0, 1) or None"),
             (self.alpha_max_boost >= 1.0, "alpha_max_boost must be >= 1"),
+            (self.colour_refine_passes >= 0, "colour_refine_passes must be >= 0"),
+            (self.max_colour_spread is None or self.max_colour_spread > 0, "max_colour_spread must be > 0 or None"),
             (self.alpha_boost in ALPHA_BOOSTS, f"alpha_boost must be one of {ALPHA_BOOSTS}, got {self.alpha_boost!r}"),
             (self.fill_flat_tolerance is None or self.fill_flat_tolerance > 0, "fill_flat_tolerance must be > 0"),
             (self.consistency_views >= 0, "consistency_views must be >= 0"),

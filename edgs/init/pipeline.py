@@ -73,7 +73,7 @@ def initialize(scene: Scene, config: InitConfig | None = None, progress: bool = 
     if config.colour_views > 0 and config.matcher != "pointcloud":  # not in the paper
         with timer.stage("colour_sh"):
             views = evenly_spaced(scene.train_ids, config.colour_views)
-            gaussians, info["appearance"] = balance_appearance(gaussians, scene, views, config)
+            gaussians, info["appearance"] = balance_appearance(gaussians, scene, views, config, background)
     with timer.stage("assemble"):
         info.update(result_counts(parts, gaussians, carved))
     seconds = dict(timer.seconds)
