@@ -75,7 +75,7 @@ def test_balance_gives_the_views_mean_colour_and_widens_or_raises_a_sparse_layer
     grown = torch.exp(2 * (scaled.log_scales - single.log_scales))[0]  # area ratio, every axis alike
     assert 2.0 <= float(grown.min()) <= float(grown.max()) <= 2.021
     torch.testing.assert_close(scaled.opacity_logits, single.opacity_logits)
-    assert stats == {"views": 3, "recoloured": 1, "boosted": 1, "inconsistent": 0, "median_observations": 3.0}
+    assert stats == {"views": 3, "recoloured": 1, "boosted": 1, "colour_floaters": 0, "median_observations": 3.0}
     out, _ = balance_appearance(single, scene, [0, 1, 2], InitConfig(alpha_boost="opacity", colour_refine_passes=0))
     opacity = float(torch.sigmoid(out.opacity_logits[0]))  # o -> 1 - 0.1^e
     assert 1 - 0.1 ** 2.0 <= opacity <= 1 - 0.1 ** 2.021
@@ -108,11 +108,11 @@ def test_colour_spread_is_the_standard_deviation_and_drops_floaters():
     images[0][:, :24], images[1][:, :24] = 0.1, 0.9  # x < 0 is the left half of the image
     images[0][:, 24:], images[1][:, 24:] = 0.45, 0.55
     out, stats = balance_appearance(g, Views(cams, images), [0, 1], InitConfig(colour_refine_passes=0))
-    assert stats["inconsistent"] == 1 and len(out) == 1
+    assert stats["colour_floaters"] == 1 and len(out) == 1
     np.testing.assert_allclose(out.means.numpy(), [[0.8, 0.0, 0.0]])
     kept, stats = balance_appearance(g, Views(cams, images), [0, 1], InitConfig(colour_refine_passes=0,
                                                                                 max_colour_spread=None))
-    assert stats["inconsistent"] == 0 and len(kept) == 2
+    assert stats["colour_floaters"] == 0 and len(kept) == 2
 
 
 @pytest.mark.parametrize("background,expected", [(None, 0.9), ((1.0, 1.0, 1.0), 0.4), ((0.0, 0.0, 0.0), 0.9)])

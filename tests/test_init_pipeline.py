@@ -76,7 +76,7 @@ def test_colours_from_the_views_stay_close_and_the_alpha_boost_fills_the_step_0_
     views = list(scene.train_ids)
     balanced, stats = balance_appearance(init_result.gaussians, scene, views, InitConfig(colour_refine_passes=0))
     assert stats["recoloured"] > 0.8 * len(balanced) and stats["boosted"] > 0.5 * len(balanced)
-    assert 0 < stats["inconsistent"] < 0.02 * len(init_result.gaussians)  # measured 85 of 9.6k
+    assert 0 < stats["colour_floaters"] < 0.02 * len(init_result.gaussians)  # measured 85 of 9.6k
     # a Lambertian scene with exact points: the reference pixel was right; the views' mean is a little off
     # (docs: 0.004 -> 0.017), and the SH bands keep the reference's view dependence about the new DC
     _check_colours_against_test_views(scene, world, balanced, dc_median=0.025, sh_median=0.03, sh_p75=0.08)
@@ -209,7 +209,7 @@ def test_cli_writes_ply_json_and_png(generated_scene_dir, tmp_path):
     summary = json.loads((out / "init.json").read_text())
     filled = summary["matching"]["filled"]
     appearance = summary["info"]["appearance"]  # colours from every training view by default, floaters dropped
-    assert summary["num_gaussians"] == 500 + filled - appearance["inconsistent"]
+    assert summary["num_gaussians"] == 500 + filled - appearance["colour_floaters"]
     assert summary["config"]["fill_views"] == 0
     assert "matching" in summary["seconds"]
     assert summary["config"]["samples_per_reference"] == 500

@@ -195,6 +195,6 @@ def balance_appearance(gaussians: Gaussians, scene, views: list[int], config, ba
     for _ in range(config.colour_refine_passes):
         out = refine_colours(out, cameras, images, background)
     stats = {"views": len(views), "recoloured": int((enough & consistent).sum()),
-             "boosted": int(((boost > 1.01) & consistent).sum()), "inconsistent": int((~consistent).sum()),
+             "boosted": int(((boost > 1.01) & consistent).sum()), "colour_floaters": int((~consistent).sum()),
              "median_observations": float(np.median(obs.count)) if len(obs.count) else 0.0}
     return out, stats

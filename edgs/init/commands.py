@@ -237,7 +237,7 @@ def run_init(args: argparse.Namespace) -> int:
     a = result.info.get("appearance")
     if a:
         print(f"  colours of {a['recoloured']} Gaussians from {a['views']} training views, {a['boosted']} widened "
-              f"(or made more opaque) where the init renders see-through, {a.get('inconsistent', 0)} dropped "
+              f"(or made more opaque) where the init renders see-through, {a.get('colour_floaters', 0)} dropped "
               f"(colours spread > --max-colour-spread)")
     ran_on = result.info.get("ran_on", {})
     if ran_on.get("executor") == "dask":
