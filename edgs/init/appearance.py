@@ -26,8 +26,8 @@ A Lambertian surface with exact points loses a little: its reference pixel is ri
 views' colours at a point a fraction of a pixel off vary on fine texture (the generated scene of
 tests/test_init_pipeline.py holds the DC error against its unseen test views below 0.025 where the
 reference pixels give ~0.004). The refinement trades more of it: the DC then stands for what renders right
-with the splats' present opacities (brighter where the init is see-through; there the median DC error rises
-0.017 -> 0.038 while the held-out views' PSNR rises 11.22 -> 11.34 dB), and the optimiser moves both on.
+with the splats' present opacities (brighter where the init is see-through; there the DC error leaves that
+bound while the held-out views' PSNR rises, the test's measured 11.22 -> 11.34 dB), and the optimiser moves both on.
 
 Entry point: `balance_appearance(gaussians, scene, views, config, background) -> (Gaussians, stats)`.
 """
