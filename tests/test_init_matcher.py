@@ -4,7 +4,7 @@ import pytest
 
 from edgs.init.matchers.base import mask_outside, resize_match
 from edgs.init.matchers.dis import DISMatcher
-from edgs.init.matchers.pixelmap_dis import PixelmapDISMatcher, fill_holes
+from edgs.init.matchers.pixelmap_dis import PixelmapDISMatcher, fill_holes, upscale_flow
 
 from _init_helpers import true_flow, view_angle_degrees
 
@@ -29,8 +29,10 @@ def pairs():
     return out
 
 
-def test_pixelmap_dis_accuracy_and_coverage(pairs):
-    matcher = PixelmapDISMatcher()
+@pytest.mark.parametrize("pixelmap_max_side", [None, 128])
+def test_pixelmap_dis_accuracy_and_coverage(pairs, pixelmap_max_side):
+    # 128: pixelmap on images halved, its flow scaled up; the full-size DIS refinement keeps the bounds
+    matcher = PixelmapDISMatcher(pixelmap_max_side=pixelmap_max_side)
     assert len(pairs) == 2
     for rgb_a, rgb_b, gt, vis, angle in pairs:
         warp, conf = matcher.match(rgb_a, rgb_b)
@@ -104,3 +106,29 @@ def test_fill_holes_fills_everything_smoothly():
     out = fill_holes(flow)
     assert np.all(np.isfinite(out))
     np.testing.assert_allclose(out, np.broadcast_to([2.0, -1.0], out.shape), atol=1e-4)
+
+
+def test_upscale_flow_is_exact_for_an_affine_motion():
+    # a working-grid flow of the affine map q = A p + t (pixel-centre coordinates) becomes, on a grid
+    # s times finer, the flow of q = A p + s t: bilinear resampling reproduces it exactly inside
+    h, w, s = 12, 16, 3
+    A, t = np.array([[1.02, 0.03], [-0.01, 0.97]]), np.array([2.5, -1.25])
+    def affine_flow(hh, ww, shift):
+        gx, gy = np.meshgrid(np.arange(ww) + 0.5, np.arange(hh) + 0.5)
+        p = np.stack([gx, gy], -1)
+        return (p @ A.T + shift - p).astype(np.float32)
+    up = upscale_flow(affine_flow(h, w, t), s * w, s * h)
+    expected = affine_flow(s * h, s * w, s * t)
+    inner = (slice(s, -s), slice(s, -s))
+    np.testing.assert_allclose(up[inner], expected[inner], atol=1e-4)
+    assert upscale_flow(expected, s * w, s * h) is expected
+
+
+@pytest.mark.parametrize("field", ["match_max_side", "pixelmap_max_side"])
+def test_working_sizes_below_pixelmaps_minimum_are_refused(field):
+    from edgs.errors import EdgsError
+    from edgs.init.config import InitConfig
+
+    InitConfig(**{field: 32}).validate()
+    with pytest.raises(EdgsError, match=field):
+        InitConfig(**{field: 31}).validate()

@@ -30,8 +30,8 @@ def init_result(generated):
     scene, _ = generated
     # the references' points, holes and colours only: the other views' hole samples and the colours from all
     # views have tests of their own (test_init_view_fill.py, test_init_appearance.py and below)
-    return initialize(scene, InitConfig(num_references=3, samples_per_reference=3000, fill_views=0, colour_views=0),
-                      progress=False)
+    return initialize(scene, InitConfig(num_references=3, samples_per_reference=3000, fill_views=0, colour_views=0,
+                                        fit_sh=True), progress=False)
 
 
 def _diag(world):
@@ -244,15 +244,17 @@ def test_cli_writes_ply_json_and_png(generated_scene_dir, tmp_path):
     assert main(["init", str(generated_scene_dir.root / "colmap"), "--out", str(out2), "--refs", "1", "--neighbours",
                  "1", "--samples", "500", "--quiet", "--fill-holes", "0.5", "--scale-knn", "0", "--no-alpha-mask",
                  "--alpha-target", "0", "--alpha-boost", "opacity", "--alpha-max-boost", "2",
-                 "--max-colour-spread", "0", "--colour-refine-passes", "2"]) == 0
+                 "--max-colour-spread", "0", "--colour-refine-passes", "2", "--pixelmap-max-side", "96", "--sh"]) == 0
     cfg = json.loads((out2 / "init.json").read_text())["config"]
+    assert cfg["pixelmap_max_side"] == 96 and cfg["fit_sh"] is True
     assert cfg["fill_holes"] == 0.5 and cfg["scale_knn"] is None and cfg["use_alpha_mask"] is False
     assert cfg["alpha_target"] is None and cfg["alpha_boost"] == "opacity" and cfg["alpha_max_boost"] == 2.0
     assert cfg["max_colour_spread"] is None and cfg["colour_refine_passes"] == 2
     out3 = tmp_path / "init3"
     assert main(["init", str(generated_scene_dir.root / "colmap"), "--out", str(out3), "--refs", "1", "--neighbours",
                  "1", "--samples", "500", "--quiet", "--colour-views", "0"]) == 0
-    assert "appearance" not in json.loads((out3 / "init.json").read_text())["info"]
+    report = json.loads((out3 / "init.json").read_text())
+    assert "appearance" not in report["info"] and report["config"]["fit_sh"] is False  # DC only by default
 
 
 def test_point_cloud_instead_of_matching(generated, tmp_path):
@@ -325,7 +327,7 @@ def test_point_cloud_path_follows_sh_rest_mode(generated):
     colours = colours.astype(np.float32)
     sh = {}
     for mode in ("residual", "paper"):
-        config = InitConfig(sh_rest_mode=mode)
+        config = InitConfig(sh_rest_mode=mode, fit_sh=True)
         (part,), _ = pointcloud_gaussians(scene, points, colours, config, StageTimer())
         sh[mode] = part.sh
     order, depth_over_focal = nearest_views(scene.train_cameras, points, 8)

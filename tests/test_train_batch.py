@@ -42,7 +42,7 @@ def _single_view_step(trainer, step):
     cfg, state, params, strategy = trainer.config, trainer.state, trainer.state.params, trainer.strategy
     view = state.next_view(len(trainer.train_images))
     camera, target = trainer.levels.get(view, trainer.resolution.factor(step, cfg.steps))
-    sh_degree = schedules.sh_degree_at(step, cfg.sh_degree, cfg.scaled_step(cfg.sh_degree_interval))
+    sh_degree = schedules.sh_degree_at(step, cfg.sh_degree, cfg.sh_interval())
     lr = trainer.means_lr(step)
     for group in state.optimizers["means"].param_groups:
         group["lr"] = lr
@@ -201,3 +201,14 @@ def test_edgs_position_rate_follows_means_lr_scale_at_every_step(tiny_scene, tmp
             scale * cfg.optim.means_lr * trainer.extent)
     assert rates[1.0][0] == rates[1.0][2] > rates[1.0][3] > rates[1.0][4]  # capped for 8000/30000 of the steps
     np.testing.assert_allclose(rates[2.5], 2.5 * np.array(rates[1.0]), rtol=1e-12)
+
+
+@pytest.mark.parametrize("strategy,trains_bands", [("edgs", True), ("3dgs", False)])
+def test_edgs_trains_the_sh_bands_from_the_first_step(tiny_scene, tmp_path, strategy, trains_bands):
+    # EDGS runs take every SH band from step 0 (strategy.edgs.sh_degree_interval = 0); 3DGS keeps the
+    # ramp, under which the higher bands get no gradient (and Adam leaves them) before the first increase
+    trainer = _trainer(_config(tmp_path, strategy, strategy={"name": strategy}), tiny_scene)
+    before = trainer.params["shN"].detach().clone()
+    trainer.train_step(0)
+    changed = not torch.equal(trainer.params["shN"].detach(), before)
+    assert changed == trains_bands

@@ -30,6 +30,19 @@ def test_sh_degree_schedule():
     assert [schedules.sh_degree_at(s, 3, 1000) for s in (0, 999, 1000, 2500, 3000, 9000)] == [0, 0, 1, 2, 3, 3]
 
 
+def test_edgs_runs_train_every_sh_band_from_step_0_unless_told():
+    edgs = merge(TrainConfig(), {"steps": 3000})
+    assert edgs.strategy.name == "edgs" and edgs.sh_interval() == 0
+    assert schedules.sh_degree_at(0, edgs.sh_degree, edgs.sh_interval()) == 3
+    ramp = merge(TrainConfig(), {"steps": 3000, "strategy": {"edgs": {"sh_degree_interval": None}}})
+    assert ramp.sh_interval() == 100  # the trainer's 1000, scaled: the paper's ramp
+    assert merge(TrainConfig(), {"steps": 3000, "strategy": {"edgs": {"sh_degree_interval": 2000}}}).sh_interval() == 200
+    for name in ("3dgs", "mcmc"):  # the baselines keep the ramp
+        assert merge(TrainConfig(), {"steps": 3000, "strategy": {"name": name}}).sh_interval() == 100
+    with pytest.raises(EdgsError, match="SH degree interval"):
+        merge(TrainConfig(), {"sh_degree_interval": -1, "strategy": {"name": "3dgs"}}).sh_interval()
+
+
 def test_scaled_thresholds():
     cfg = merge(TrainConfig(), {"steps": 3000, "scale_schedule": True})
     assert cfg.scaled_step(8000) == 800 and cfg.scaled_step(15000) == 1500

@@ -36,6 +36,9 @@ def add_parser(subparsers) -> None:
                    help="how a reference budget below the training views picks them")
     p.add_argument("--samples", type=int, default=d.samples_per_reference, help="points sampled per reference")
     p.add_argument("--match-max-side", type=int, default=None, help="matcher working resolution (longest side, px; default: the training resolution)")
+    p.add_argument("--pixelmap-max-side", type=int, default=None,
+                   help="pixelmap_dis: pixelmap on images reduced to this longest side (px), its flow scaled up "
+                        "for the DIS refinement; faster, fewer matches (default: the working resolution)")
     p.add_argument("--tau-corr", type=float, default=d.tau_corr, help="confidence threshold")
     p.add_argument("--tau-proj-ndc", type=float, default=d.tau_proj_ndc, help="reprojection threshold (NDC units)")
     p.add_argument("--tau-proj-px", type=float, default=None, help="reprojection threshold in pixels (default: from --tau-proj-ndc)")
@@ -44,7 +47,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--sampling", choices=SAMPLING_MODES, default=d.sampling,
                    help="uniform over passing pixels (the paper) or proportional to confidence")
     p.add_argument("--multiview", action="store_true", help="multi-view refinement of points matched in several neighbours")
-    p.add_argument("--no-sh", action="store_true", help="DC colour only (no SH fit)")
+    p.add_argument("--sh", dest="fit_sh", action=argparse.BooleanOptionalAction, default=d.fit_sh,
+                   help="fit the higher SH bands to the reference's and its neighbours' colours (the paper; "
+                        "default: off, DC colour only)")
     p.add_argument("--sh-rest-mode", choices=SH_REST_MODES, default=d.sh_rest_mode,
                    help="residual: higher SH bands fitted to what the reference colour leaves; paper: the supplement's")
     p.add_argument("--scale-k", type=float, default=d.scale_k, help="sigma <= k * depth / focal_px")
@@ -118,12 +123,12 @@ def config_from_args(args: argparse.Namespace):
     return InitConfig(
         num_references=args.refs, num_neighbours=args.neighbours, neighbour_distance=args.distance,
         reference_selection=args.reference_selection,
-        matcher=matcher, match_max_side=args.match_max_side, roma_weights=args.roma_weights,
-        dinov2_weights=args.dinov2_weights, point_cloud=args.point_cloud, tau_corr=args.tau_corr,
-        tau_proj_ndc=args.tau_proj_ndc, tau_proj_px=args.tau_proj_px,
+        matcher=matcher, match_max_side=args.match_max_side, pixelmap_max_side=args.pixelmap_max_side,
+        roma_weights=args.roma_weights, dinov2_weights=args.dinov2_weights, point_cloud=args.point_cloud,
+        tau_corr=args.tau_corr, tau_proj_ndc=args.tau_proj_ndc, tau_proj_px=args.tau_proj_px,
         use_confidence_filter=not args.no_confidence_filter, use_reprojection_filter=not args.no_reprojection_filter,
         sampling=args.sampling, samples_per_reference=args.samples, multiview_refine=args.multiview,
-        fit_sh=not args.no_sh, sh_rest_mode=args.sh_rest_mode, scale_k=args.scale_k,
+        fit_sh=args.fit_sh, sh_rest_mode=args.sh_rest_mode, scale_k=args.scale_k,
         scale_knn=args.scale_knn if args.scale_knn else None, use_alpha_mask=not args.no_alpha_mask,
         fill_holes=args.fill_holes, fill_colour_tolerance=args.fill_colour_tolerance,
         fill_flat_tolerance=args.fill_flat_tolerance or None, fill_views=args.fill_views,

@@ -45,6 +45,12 @@ class InitConfig:
         matcher: "pixelmap_dis" (offline default), "dis", "roma" or "pointcloud".
         match_max_side: working resolution of the matcher (longest side, px);
             None = the training resolution.
+        pixelmap_max_side: "pixelmap_dis" only: run pixelmap on the images reduced to this longest
+            side (px) and scale its flow up; the DIS refinement stays at the working resolution. pixelmap's
+            time hardly follows the pixels (1.05 s per pair at 384 px, 0.71 s at 256), and it loses
+            matches: at the bench budget 256 px gave dtu_scan24 (384 px) matching 23.1 -> 16.7 s,
+            coverage 0.51 -> 0.44, step 0 18.24 -> 18.17 dB, fern (504 px) 19.8 -> 11.7 s, coverage
+            0.54 -> 0.51, step 0 19.49 -> 19.04 dB (docs/results.md). None (default) = the working size.
         roma_weights, dinov2_weights: weight files for RoMa (or EDGS_ROMA_WEIGHTS /
             EDGS_DINOV2_WEIGHTS, or the torch hub cache).
         point_cloud: .ply with colours used instead of matching ("pointcloud").
@@ -114,9 +120,11 @@ class InitConfig:
         colour_views: after the union, render the init into up to this many training views (evenly
             spaced) and give every Gaussian seen in >= 2 of them the mean colour those images show at its
             centre as its DC colour, instead of its reference pixel's (edgs/init/appearance.py). 0 = off
-            (the paper: DC from the reference). Default 48 (bench budget, step-0 test PSNR with the
-            alpha boost below, before the two steps after it: dtu_scan24 16.17 -> 17.86 dB, fern 19.13 ->
-            19.28, lego 22.35 -> 22.48; docs/results.md).
+            (the paper: DC from the reference). Default 24 (bench budget, step-0 test PSNR with the
+            alpha boost below, before the two steps after it, at 48 views: dtu_scan24 16.17 -> 17.86 dB,
+            fern 19.13 -> 19.28, lego 22.35 -> 22.48; with all steps, 24 instead of 48 views: dtu_scan24
+            18.24 -> 18.20 dB in half the time of the stage, fern (17 training views) unchanged;
+            docs/results.md).
         alpha_target, alpha_max_boost, alpha_boost: with colour_views, where the init's rendered alpha at
             a Gaussian's centre (in the views that see it) is below alpha_target, its footprint grows e
             times in area ("scale"), e = log(1 - alpha_target) / log(1 - alpha) clipped to
@@ -138,7 +146,12 @@ class InitConfig:
             scenes it did not improve accuracy (94.5 % vs 94.7 % of points within 0.5 %
             of the extent) and cost ~20 % more time (docs/performance.md).
     Per-point parameters:
-        fit_sh: least-squares SH fit (else only DC); sh_degree: 3.
+        fit_sh: least-squares SH fit of the higher bands to the reference's and its neighbours'
+            colours (the paper). Off by default (DC only): EDGS runs train every band from step 0
+            (strategy.edgs.sh_degree_interval), and there the bands fitted from 2-3 views mislead the
+            held-out views (step 0 at the bench budget: dtu_scan24 18.20 -> 18.04 dB, fern 19.49 ->
+            19.22, lego 22.49 -> 22.26) and slowed fern and lego over the first 300 steps (by up to 0.2
+            dB), while they sped up dtu_scan24 (+0.1 to +0.3 dB); docs/results.md. sh_degree: 3.
         sh_rest_mode: "residual" (DC from the reference pixel, higher bands fitted by
             min-norm least squares to what DC leaves unexplained) or "paper" (the
             supplement: full pseudo-inverse fit, index 0 then replaced by the reference
@@ -171,6 +184,7 @@ class InitConfig:
     matcher: str = "pixelmap_dis"
     match_max_side: int | None = None
     pixelmap_quality: str = "low"
+    pixelmap_max_side: int | None = None
     roma_weights: str | None = None
     dinov2_weights: str | None = None
     roma_coarse_res: int = 560
@@ -196,14 +210,14 @@ class InitConfig:
     fill_flat_tolerance: float | None = 0.05
     fill_views: int = 16
     free_space_fraction: float = 0.25
-    colour_views: int = 48
+    colour_views: int = 24
     alpha_target: float | None = 0.99
     alpha_max_boost: float = 4.0
     alpha_boost: str = "scale"
     max_colour_spread: float | None = 0.2
     colour_refine_passes: int = 1
     multiview_refine: bool = False
-    fit_sh: bool = True
+    fit_sh: bool = False
     sh_degree: int = 3
     sh_rest_mode: str = "residual"
     dc_from_reference: bool = True
@@ -250,6 +264,7 @@ class InitConfig:
             (0.0 < self.consistency_fraction <= 1.0, "consistency_fraction must be in (0, 1]"),
             (0.0 < self.consistency_max_angle <= 180.0, "consistency_max_angle must be in (0, 180]"),
             (self.match_max_side is None or self.match_max_side >= 32, "match_max_side must be >= 32"),
+            (self.pixelmap_max_side is None or self.pixelmap_max_side >= 32, "pixelmap_max_side must be >= 32"),
             (self.workers >= 0, "workers must be >= 0"),
             (self.matcher != "pointcloud" or bool(self.point_cloud), "matcher 'pointcloud' needs point_cloud=PATH"),
         ]

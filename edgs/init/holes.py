@@ -198,13 +198,14 @@ def gate_holes(candidates: HoleCandidates, views: list[int], cameras: dict[int, 
         return np.zeros(0, bool), np.zeros((0, 3))
     score = np.zeros((f, c))
     count = np.zeros((f, c))
+    points = candidates.centre + candidates.rays[:, None, :] * candidates.depths[:, :, None]  # (F, C, 3)
+    points = points.reshape(f * c, 3)
+    colours = np.repeat(candidates.colours, c, axis=0)
     for view in views:
-        cam, image, zbuf = cameras[view], images(view), depth(view)
-        for k in range(c):
-            v = view_votes(cam, image, zbuf, candidates.points(candidates.depths[:, k]), candidates.colours, depth_margin)
-            voted = np.isfinite(v)
-            score[voted, k] += v[voted]
-            count[voted, k] += 1
+        v = view_votes(cameras[view], images(view), depth(view), points, colours, depth_margin).reshape(f, c)
+        voted = np.isfinite(v)
+        score[voted] += v[voted]
+        count[voted] += 1
     mean = score / np.maximum(count, 1)
     consistent = (count >= min_votes) & (mean < colour_tolerance)
     prior = np.abs(np.log(candidates.depths / candidates.depths[:, :1]))

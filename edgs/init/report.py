@@ -41,7 +41,7 @@ def evenly_spaced(ids, count: int) -> list[int]:
 def render_quality(params, scene, views: list[int], background, sh_degree: int = 0) -> dict:
     """PSNR (dB, of the [0, 1]-clamped render) and mean alpha of `params` (trainer
     ParameterDict, the scene's frame) on `views`, at `sh_degree` (0: what step 0 of the
-    training renders). Returns {"views", "psnr", "mean_alpha", "psnr_per_view", "alpha_per_view"}."""
+    training renders with the SH ramp). Returns {"views", "psnr", "mean_alpha", "psnr_per_view", "alpha_per_view"}."""
     import torch
 
     from edgs.train.rendering import render

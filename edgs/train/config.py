@@ -74,6 +74,11 @@ class EdgsScheduleConfig:
     fern / lego / dtu_scan24 at 2000 steps, and fern at the same PSNR ~200 steps earlier, docs/results.md).
     `compact_every` > 1 prunes lazily (edgs.train.inert): the same run bit for bit, without copying every
     parameter and Adam moment at each prune; 1 copies them at once (eager).
+    `sh_degree_interval` replaces the trainer's SH ramp (`sh_degree_interval`, steps of the 30k schedule
+    between degree increases) in EDGS runs: 0 = every band from step 0 (a dense init gives the view-dependent
+    bands a surface to fit at once; with init.edgs.fit_sh off, against the paper's SH fit and the ramp,
+    measured +0.05 / +0.2 / +0.4-0.6 dB at steps 100-200 on fern / lego / dtu_scan24, docs/results.md);
+    None = the trainer's ramp (the paper).
     """
 
     prune_opacity: float = 0.005
@@ -87,6 +92,7 @@ class EdgsScheduleConfig:
     scales_lr_scale: float = 8.0
     means_lr_scale: float = 1.5
     compact_every: int = 50  # lazy pruning: pruned Gaussians stay as inert rows for up to this many steps
+    sh_degree_interval: int | None = 0
 
 
 @dataclass
@@ -226,6 +232,16 @@ class TrainConfig:
         return dataclasses.replace(o, sh0_lr=o.sh0_lr * edgs.sh_lr_scale, shN_lr=o.shN_lr * edgs.sh_lr_scale,
                                    scales_lr=o.scales_lr * edgs.scales_lr_scale, means_lr=o.means_lr * edgs.means_lr_scale,
                                    means_lr_final=o.means_lr_final * edgs.means_lr_scale)
+
+    def sh_interval(self) -> int:
+        """Steps between SH degree increases in this run (0 = all bands at once): strategy.edgs's
+        sh_degree_interval in EDGS runs when set, else sh_degree_interval; scaled like every threshold."""
+        interval = self.sh_degree_interval
+        if self.strategy.name == "edgs" and self.strategy.edgs.sh_degree_interval is not None:
+            interval = self.strategy.edgs.sh_degree_interval
+        if interval < 0:
+            raise EdgsError(f"config: the SH degree interval must be >= 0, got {interval}")
+        return self.scaled_step(interval)
 
     def scaled_step(self, reference_step: int) -> int:
         """A step threshold from the authors' 30k schedule, scaled when `scale_schedule`."""

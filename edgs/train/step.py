@@ -88,7 +88,7 @@ def train_step(trainer, step: int, readout: bool = True) -> dict:
     views = parallel.local_share(state.next_views(len(trainer.train_images), cfg.batch_size))
     factor = trainer.resolution.factor(step, cfg.steps)
     cameras, targets = zip(*(trainer.levels.get(view, factor) for view in views))
-    sh_degree = schedules.sh_degree_at(step, cfg.sh_degree, cfg.scaled_step(cfg.sh_degree_interval))
+    sh_degree = schedules.sh_degree_at(step, cfg.sh_degree, cfg.sh_interval())
     lr = trainer.means_lr(step)
     for group in state.optimizers["means"].param_groups:
         group["lr"] = lr

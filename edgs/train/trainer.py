@@ -184,10 +184,12 @@ class Trainer:
 
     def _init_quality(self, params) -> dict:
         """Step-0 PSNR and mean alpha of the initial Gaussians on up to 8 training views
-        (SH degree 0, as step 0 renders; evaluation time, not counted in the wall time)."""
+        (at the SH degree step 0 renders; evaluation time, not counted in the wall time)."""
         from edgs.init.report import evenly_spaced, render_quality
 
-        quality = render_quality(params, self.scene, evenly_spaced(self.scene.train_ids, 8), self.background_rgb)
+        degree = schedules.sh_degree_at(0, self.config.sh_degree, self.config.sh_interval())
+        quality = render_quality(params, self.scene, evenly_spaced(self.scene.train_ids, 8), self.background_rgb,
+                                 sh_degree=degree)
         self.log(f"init on {len(quality['views'])} training views: PSNR {quality['psnr']:.2f} dB, "
                  f"mean alpha {quality['mean_alpha']:.3f}")
         return quality
@@ -219,8 +221,7 @@ class Trainer:
     # -- evaluation during training ------------------------------------------------------
     def active_sh_degree(self) -> int:
         """SH degree the model is trained with at the current step (used for evaluation, as 3DGS does)."""
-        return schedules.sh_degree_at(max(0, self.step - 1), self.config.sh_degree,
-                                       self.config.scaled_step(self.config.sh_degree_interval))
+        return schedules.sh_degree_at(max(0, self.step - 1), self.config.sh_degree, self.config.sh_interval())
 
     def convergence_views(self) -> list[int]:
         return outputs.convergence_views(self.scene.test_ids, self.config.eval.convergence_views)

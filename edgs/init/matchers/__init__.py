@@ -11,7 +11,8 @@ def make_matcher(config) -> Matcher:
     if config.matcher == "pixelmap_dis":
         from edgs.init.matchers.pixelmap_dis import PixelmapDISMatcher
 
-        return PixelmapDISMatcher(config.match_max_side, quality=config.pixelmap_quality, seed=config.seed)
+        return PixelmapDISMatcher(config.match_max_side, quality=config.pixelmap_quality, seed=config.seed,
+                                  pixelmap_max_side=config.pixelmap_max_side)
     if config.matcher == "dis":
         from edgs.init.matchers.dis import DISMatcher
 

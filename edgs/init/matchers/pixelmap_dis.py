@@ -1,6 +1,8 @@
 """Offline default matcher: pixelmap correspondence + residual DIS refinement (design/matching.md).
 
-Per direction: pixelmap's flow f0 (NaN holes filled by normalised Gaussian blur), the
+Per direction: pixelmap's flow f0 (NaN holes filled by normalised Gaussian blur; optionally computed
+on images reduced to `pixelmap_max_side` and scaled up: pixelmap's time hardly follows the pixels,
+DIS then restores the detail), the
 second image pre-warped by f0, DIS residual flow r between the first image and the
 pre-warped one, composed f(p) = r(p) + f0(p + r(p)). Confidence from the
 forward-backward error of the two composed flows, exp(-(err / 1 px)^2).
@@ -12,7 +14,7 @@ import numpy as np
 
 from edgs.errors import EdgsError
 from edgs.init.matchers.base import (
-    Match, Matcher, flow_to_warp, forward_backward_confidence, sample_field, to_gray,
+    Match, Matcher, flow_to_warp, forward_backward_confidence, sample_field, to_gray, working_size,
 )
 from edgs.init.matchers.dis import dis_flow
 
@@ -39,6 +41,16 @@ def fill_holes(flow: np.ndarray) -> np.ndarray:
     return out
 
 
+def upscale_flow(flow: np.ndarray, width: int, height: int) -> np.ndarray:
+    """A displacement flow (h, w, 2) of a working grid resampled to (height, width, 2) and scaled to its
+    pixels (pixel centres aligned, as cv2.resize does); unchanged at the same size."""
+    h, w = flow.shape[:2]
+    if (w, h) == (width, height):
+        return flow
+    up = cv2.resize(flow, (width, height), interpolation=cv2.INTER_LINEAR)
+    return (up * np.array([width / w, height / h], np.float32)).astype(np.float32)
+
+
 def refine_flow(gray_a: np.ndarray, gray_b: np.ndarray, flow0: np.ndarray) -> np.ndarray:
     """Compose the initial flow with a DIS residual on the pre-warped second image."""
     h, w = gray_a.shape
@@ -57,20 +69,33 @@ class PixelmapDISMatcher(Matcher):
     name = "pixelmap_dis"
 
     def __init__(self, max_side: int | None = None, quality: str = "low", seed: int = 0,
-                 fb_sigma_px: float = 1.0) -> None:
+                 fb_sigma_px: float = 1.0, pixelmap_max_side: int | None = None) -> None:
         super().__init__(max_side)
         self.quality, self.seed, self.fb_sigma_px = quality, seed, fb_sigma_px
+        self.pixelmap_max_side = pixelmap_max_side
 
-    def _match_both(self, a: np.ndarray, b: np.ndarray) -> tuple[Match, Match]:
+    def _coarse_flows(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """pixelmap's (forward, backward) flows (H, W, 2) of same-size a, b, holes filled; computed at
+        `pixelmap_max_side` (longest side) and scaled up when the images are larger."""
         import pixelmap
 
+        h, w = a.shape[:2]
+        ws, hs = working_size(w, h, self.pixelmap_max_side)
+        if (ws, hs) != (w, h):
+            a = cv2.resize(a, (ws, hs), interpolation=cv2.INTER_AREA)
+            b = cv2.resize(b, (ws, hs), interpolation=cv2.INTER_AREA)
         try:
             corr = pixelmap.correspond(a, b, quality=self.quality, seed=self.seed)
         except pixelmap.PixelmapError as exc:  # e.g. images smaller than 32 px
             raise EdgsError(f"pixelmap matcher: {exc}") from exc
+        flows = [fill_holes(corr.flow(backward=backward)) for backward in (False, True)]
+        return tuple(upscale_flow(f, w, h) for f in flows)
+
+    def _match_both(self, a: np.ndarray, b: np.ndarray) -> tuple[Match, Match]:
+        flow_ab, flow_ba = self._coarse_flows(a, b)
         ga, gb = to_gray(a), to_gray(b)
-        fw = refine_flow(ga, gb, fill_holes(corr.flow(backward=False)))
-        bw = refine_flow(gb, ga, fill_holes(corr.flow(backward=True)))
+        fw = refine_flow(ga, gb, flow_ab)
+        bw = refine_flow(gb, ga, flow_ba)
         return (
             (flow_to_warp(fw), forward_backward_confidence(fw, bw, self.fb_sigma_px)),
             (flow_to_warp(bw), forward_backward_confidence(bw, fw, self.fb_sigma_px)),
