@@ -334,12 +334,28 @@ def test_equal_recipes_share_one_fingerprint():
         config = next(c for c in SUITES[suite].configs if c.name == name)
         return Job(suite, spec, config, budget, Path("/x")).fingerprint()
 
-    same = {fp("main", "edgs"), fp("components", "full"), fp("noise", "pos_0"), fp("noise", "col_0"),
+    # the default init has DC colours only: the components' "w/o SH init" is the main run, "EDGS (full)" is not
+    same = {fp("main", "edgs"), fp("components", "no_sh"), fp("noise", "pos_0"), fp("noise", "col_0"),
             fp("matchers", "default"), fp("sweeps", "refs_x1"), fp("sweeps", "nn_2"), fp("sweeps", "matches_x1")}
     assert len(same) == 1
     assert fp("main", "3dgs") == fp("inits", "3dgs") == fp("noise", "3dgs")
-    assert len({fp("main", "edgs"), fp("components", "no_sh"), fp("noise", "pos_0.01"), fp("motion", "edgs"),
+    assert len({fp("main", "edgs"), fp("components", "full"), fp("noise", "pos_0.01"), fp("motion", "edgs"),
                 fp("main", "edgs_adc")}) == 5
+
+
+def test_the_options_a_recipe_drops_are_the_init_defaults():
+    # an option left out of a recipe (edgs.bench.runner.EDGS_OPTION_DEFAULTS) must run as InitConfig's default,
+    # or two different inits would share one result
+    from edgs.bench.runner import EDGS_OPTION_DEFAULTS
+    from edgs.bench.trainer_runner import init_config_overrides
+    from edgs.init.config import InitConfig
+
+    for option, value in EDGS_OPTION_DEFAULTS.items():
+        assert InitConfig(**init_config_overrides({option: value})) == InitConfig(), option
+    flipped = {"confidence_filter": False, "reprojection_filter": False, "sh_init": not InitConfig().fit_sh,
+               "sampling": "confidence"}
+    for option, value in flipped.items():
+        assert InitConfig(**init_config_overrides({option: value})) != InitConfig(), option
 
 
 def test_sweep_points_use_the_resolved_counts(tmp_path):

@@ -35,8 +35,16 @@ HARNESS_VERSION = 2
 
 
 # harness-level EDGS init options and their defaults (edgs.init.config.InitConfig's)
-EDGS_OPTION_DEFAULTS = {"confidence_filter": True, "reprojection_filter": True, "sh_init": True,
-                        "sampling": "uniform", "matcher": "default"}
+def _edgs_option_defaults() -> dict:
+    """The harness's EDGS options at InitConfig's defaults (what a recipe without them runs with)."""
+    from edgs.init.config import InitConfig
+
+    d = InitConfig()
+    return {"confidence_filter": d.use_confidence_filter, "reprojection_filter": d.use_reprojection_filter,
+            "sh_init": d.fit_sh, "sampling": d.sampling, "matcher": "default"}
+
+
+EDGS_OPTION_DEFAULTS = _edgs_option_defaults()
 
 
 @dataclass
