@@ -47,8 +47,7 @@ class InitConfig:
             None = the training resolution.
         pixelmap_max_side: "pixelmap_dis" only: run pixelmap on the images reduced to this longest
             side (px) and scale its flow up; the DIS refinement stays at the working resolution. pixelmap's
-            time hardly follows the pixels (1.05 s per pair at 384 px, 0.71 s at 256), and it loses
-            matches: at the bench budget 256 px gave dtu_scan24 (384 px) matching 23.1 -> 16.7 s,
+            time hardly follows the pixels, and it loses matches: at the bench budget 256 px gave dtu_scan24 (384 px) matching 23.1 -> 16.7 s,
             coverage 0.51 -> 0.44, step 0 18.24 -> 18.17 dB, fern (504 px) 19.8 -> 11.7 s, coverage
             0.54 -> 0.51, step 0 19.49 -> 19.04 dB (docs/results.md). None (default) = the working size.
         roma_weights, dinov2_weights: weight files for RoMa (or EDGS_ROMA_WEIGHTS /

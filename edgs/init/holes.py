@@ -60,8 +60,9 @@ class HoleCandidates:
             self.flat = np.zeros(len(self.pixels), bool)
 
     def points(self, depth: np.ndarray) -> np.ndarray:
-        """(F, 3) world points at camera depths depth (F,)."""
-        return self.centre + self.rays * depth[:, None]
+        """World points (F, 3) at camera depths depth (F,), or (F, C, 3) at depths (F, C)."""
+        rays = self.rays if depth.ndim == 1 else self.rays[:, None, :]
+        return self.centre + rays * depth[..., None]
 
 
 def pixel_rays(camera: Camera, pixels: np.ndarray) -> np.ndarray:
@@ -198,8 +199,7 @@ def gate_holes(candidates: HoleCandidates, views: list[int], cameras: dict[int, 
         return np.zeros(0, bool), np.zeros((0, 3))
     score = np.zeros((f, c))
     count = np.zeros((f, c))
-    points = candidates.centre + candidates.rays[:, None, :] * candidates.depths[:, :, None]  # (F, C, 3)
-    points = points.reshape(f * c, 3)
+    points = candidates.points(candidates.depths).reshape(f * c, 3)  # every candidate of every sample
     colours = np.repeat(candidates.colours, c, axis=0)
     for view in views:
         v = view_votes(cameras[view], images(view), depth(view), points, colours, depth_margin).reshape(f, c)

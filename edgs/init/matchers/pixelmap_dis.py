@@ -1,10 +1,8 @@
 """Offline default matcher: pixelmap correspondence + residual DIS refinement (design/matching.md).
 
 Per direction: pixelmap's flow f0 (NaN holes filled by normalised Gaussian blur; optionally computed
-on images reduced to `pixelmap_max_side` and scaled up: pixelmap's time hardly follows the pixels,
-DIS then restores the detail), the
-second image pre-warped by f0, DIS residual flow r between the first image and the
-pre-warped one, composed f(p) = r(p) + f0(p + r(p)). Confidence from the
+on images reduced to `pixelmap_max_side` and scaled up), the second image pre-warped by f0, DIS
+residual flow r between the first image and the pre-warped one, composed f(p) = r(p) + f0(p + r(p)). Confidence from the
 forward-backward error of the two composed flows, exp(-(err / 1 px)^2).
 """
 from __future__ import annotations
